@@ -1,0 +1,31 @@
+"""ament_python package: `colcon build` lays it out for `ros2 run uav_landing <executable>`."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "uav_landing"
+
+# One console script per executable; ros2 run finds them in lib/uav_landing (setup.cfg).
+# Nodes are added by the issue that builds them, never as stubs.
+CONSOLE_SCRIPTS: list[str] = []
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+    ],
+    install_requires=["setuptools"],
+    extras_require={"test": ["pytest"]},
+    zip_safe=True,
+    maintainer="uav_landing developers",
+    maintainer_email="uav-landing@example.org",
+    description="Quadrotor landing on an inclined moving platform: NMPC, UKFs, marker detection",
+    license="BSD-3-Clause",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": CONSOLE_SCRIPTS},
+)

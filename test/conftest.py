@@ -1,0 +1,29 @@
+"""Test-wide set-up: isolate DDS traffic before anything imports rclpy (DESIGN.md section 2)."""
+
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+# A domain id of our own per test run, discovery kept on this host, logs out of ~/.ros.
+os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="uav_landing_roslog_"))
+
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = REPO / "config"
+
+
+@pytest.fixture(scope="session")
+def model_params():
+    from uav_landing.params import load_model_params
+
+    return load_model_params(CONFIG / "ardrone_pioneer.yaml")
+
+
+@pytest.fixture
+def rng():
+    import numpy as np
+
+    return np.random.default_rng(20261214)

@@ -1,0 +1,374 @@
+"""The typed, validated parameter schema shared by every node and tool.
+
+Each parameter group is a frozen dataclass whose fields carry their unit, range and
+description (:func:`spec`). The same metadata validates ROS 2 parameter YAML files here, and
+later declares the nodes' ROS parameters with descriptors, so a value is checked in one place.
+
+Values live in the YAML files under ``config/`` (ROS 2 format: ``node: ros__parameters: ...``);
+the schema itself holds no physical values, so a file that omits one is refused rather than
+silently completed.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping, get_args, get_origin, get_type_hints
+
+import yaml
+
+
+class ParameterError(ValueError):
+    """A parameter file or value was refused; the message names every offending parameter."""
+
+
+def spec(unit: str, lo: float | None = None, hi: float | None = None, desc: str = "", *,
+         length: int | None = None, choices: tuple[str, ...] | None = None,
+         default: Any = dataclasses.MISSING) -> Any:
+    """A schema field: unit, inclusive range [lo, hi], description, fixed array length, choices."""
+    meta = {"unit": unit, "lo": lo, "hi": hi, "desc": desc, "length": length, "choices": choices}
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Rigid-body parameters of the quadrotor, eqs (1)."""
+
+    mass: float = spec("kg", 0.05, 20.0, "total mass, hull and battery included")
+    Ixx: float = spec("kg m^2", 1e-5, 1.0, "principal moment of inertia about body x")
+    Iyy: float = spec("kg m^2", 1e-5, 1.0, "principal moment of inertia about body y")
+    Izz: float = spec("kg m^2", 1e-5, 1.0, "principal moment of inertia about body z")
+    drag_linear: tuple[float, ...] = spec("N s/m", 0.0, 10.0, "d_u, d_v, d_w: body-frame linear drag", length=3)
+    drag_angular: tuple[float, ...] = spec("N m s/rad", 0.0, 1.0, "d_p, d_q, d_r: body-frame rotational drag", length=3)
+    gravity: float = spec("m/s^2", 9.0, 10.0, "magnitude of gravity, acting along world -z")
+
+
+@dataclass(frozen=True)
+class LowLevelGains:
+    """Gains of the on-board controller, eqs (2)."""
+
+    K_zdot: float = spec("1/s", 0.1, 50.0, "vertical-speed loop gain")
+    K_phi: float = spec("1/s^2", 0.1, 500.0, "roll angle gain")
+    K_p: float = spec("1/s", 0.0, 100.0, "roll rate damping gain")
+    K_theta: float = spec("1/s^2", 0.1, 500.0, "pitch angle gain")
+    K_q: float = spec("1/s", 0.0, 100.0, "pitch rate damping gain")
+    K_r: float = spec("1/s", 0.1, 100.0, "yaw rate loop gain")
+
+
+@dataclass(frozen=True)
+class InputBounds:
+    """Bounds u_B of the low-level controller's inputs, eq (3), and the superellipse (14)."""
+
+    zdot_B: float = spec("m/s", 0.01, 5.0, "bound on the commanded vertical speed")
+    phi_B: float = spec("rad", 0.01, 1.2, "bound on the commanded roll")
+    theta_B: float = spec("rad", 0.01, 1.2, "bound on the commanded pitch")
+    r_B: float = spec("rad/s", 0.01, 10.0, "bound on the commanded yaw rate")
+    mu: int = spec("-", 1, 50, "exponent of the input superellipse g_b (14)")
+
+    @property
+    def u_B(self) -> tuple[float, float, float, float]:
+        return (self.zdot_B, self.phi_B, self.theta_B, self.r_B)
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    """The front camera: pinhole intrinsics and its fixed mounting on the body."""
+
+    width: int = spec("px", 16, 8192, "image width")
+    height: int = spec("px", 16, 8192, "image height")
+    fx: float = spec("px", 1.0, 1e5, "focal length along x")
+    fy: float = spec("px", 1.0, 1e5, "focal length along y")
+    cx: float = spec("px", 0.0, 8192.0, "principal point x")
+    cy: float = spec("px", 0.0, 8192.0, "principal point y")
+    offset_m: tuple[float, ...] = spec("m", -1.0, 1.0, "camera origin in the body frame (FLU)", length=3)
+    rpy_deg: tuple[float, ...] = spec("deg", -360.0, 360.0, "optical frame orientation in the body frame, roll-pitch-yaw", length=3)
+
+
+@dataclass(frozen=True)
+class SuperellipsoidParams:
+    """The quadrotor's bounding superellipsoid |x/a|^(2nu) + |y/b|^(2nu) + |z/c|^(2nu) <= 1."""
+
+    nu: int = spec("-", 1, 20, "superellipsoid order (2 nu is the exponent)")
+    a: float = spec("m", 0.01, 2.0, "semi-axis along body x")
+    b: float = spec("m", 0.01, 2.0, "semi-axis along body y")
+    c: float = spec("m", 0.01, 2.0, "semi-axis along body z")
+
+
+@dataclass(frozen=True)
+class MarkerParams:
+    """The fiducial at the platform's centre (DESIGN.md section 8 gives its orientation)."""
+
+    dictionary: str = spec("-", desc="OpenCV ArUco dictionary name", choices=(
+        "DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50",
+        "DICT_6X6_250", "DICT_7X7_50", "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11"))
+    id: int = spec("-", 0, 1023, "marker id")
+    size_m: float = spec("m", 0.02, 2.0, "side of the marker's black square")
+
+
+@dataclass(frozen=True)
+class PlatformParams:
+    """The landing platform carried by the mobile robot, eqs (8)."""
+
+    size_m: tuple[float, ...] = spec("m", 0.05, 5.0, "length (along the robot's x) and width", length=2)
+    tilt_deg: float = spec("deg", -45.0, 45.0, "tilt of the platform on the robot")
+    tilt_axis: str = spec("-", desc="pitch raises the front edge, roll raises the left edge", choices=("pitch", "roll"))
+    offset_m: tuple[float, ...] = spec("m", -2.0, 2.0, "T_p: platform centre in the robot frame", length=3)
+    marker: MarkerParams = spec("-", desc="the marker at the platform centre")
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Everything the models need: the one set that the MPC, the UKFs and the plant share."""
+
+    quadrotor: QuadrotorParams = spec("-", desc="quadrotor rigid body")
+    low_level: LowLevelGains = spec("-", desc="on-board low-level controller")
+    input_bounds: InputBounds = spec("-", desc="input bounds of the low-level controller")
+    camera: CameraParams = spec("-", desc="front camera")
+    superellipsoid: SuperellipsoidParams = spec("-", desc="bounding superellipsoid")
+    platform: PlatformParams = spec("-", desc="landing platform")
+    dt: float = spec("s", 0.005, 1.0, "control period, the MPC's time step")
+    integrator: str = spec("-", desc="in-period integrator of the discrete model (4)", choices=("euler", "rk2", "rk4"))
+    substeps: int = spec("-", 1, 20, "integrator steps per period")
+
+
+@dataclass(frozen=True)
+class HorizonParams:
+    """The outer horizon search of Section III-D."""
+
+    K_max: int = spec("steps", 1, 50, "largest prediction horizon K_max (9g)")
+    K_init: int = spec("steps", 1, 50, "initial guess of K_opt, K_mean's start value")
+    search_radius: int = spec("steps", 0, 10, "r: candidates are K_mean - r .. K_mean + r")
+
+    def cross_check(self, prefix: str) -> list[str]:
+        if self.K_init > self.K_max:
+            return [f"parameter '{prefix}K_init': {self.K_init} exceeds {prefix}K_max = {self.K_max}"]
+        return []
+
+
+@dataclass(frozen=True)
+class PlantMismatch:
+    """How the simulated plant differs from the controller's model (multiplicative errors)."""
+
+    mass_scale: float = spec("-", 0.5, 2.0, "true mass / model mass")
+    inertia_scale: float = spec("-", 0.5, 2.0, "true inertia / model inertia")
+    drag_scale: float = spec("-", 0.0, 5.0, "true drag / model drag")
+    gain_scale: tuple[float, ...] = spec("-", 0.5, 2.0, "true / model low-level gains, order K_zdot K_phi K_p K_theta K_q K_r", length=6)
+
+
+@dataclass(frozen=True)
+class TouchdownLimits:
+    """How a touchdown is judged (DESIGN.md section 8)."""
+
+    rect_margin_m: float = spec("m", 0.0, 0.5, "contact point must lie inside the platform shrunk by this much")
+    max_speed_mps: float = spec("m/s", 0.0, 5.0, "largest speed relative to the platform point at contact")
+    max_tilt_deg: float = spec("deg", 0.0, 90.0, "largest angle between body z and the platform normal")
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """The simulated plant that stands in for the hardware."""
+
+    rate_hz: float = spec("Hz", 50.0, 10000.0, "physics integration rate (RK4)")
+    mismatch: PlantMismatch = spec("-", desc="plant parameter errors against the model")
+    touchdown: TouchdownLimits = spec("-", desc="touchdown judging")
+
+
+# --------------------------------------------------------------------------------------
+# Generic machinery: walk the dataclass schema, check a nested mapping against it.
+
+
+@dataclass(frozen=True)
+class ParamInfo:
+    """One leaf of the schema, as a ROS parameter would be declared."""
+
+    name: str
+    type: type
+    unit: str
+    lo: float | None
+    hi: float | None
+    desc: str
+    length: int | None
+    choices: tuple[str, ...] | None
+
+    def describe(self) -> str:
+        parts = [self.desc, f"[{self.unit}]" if self.unit != "-" else ""]
+        if self.lo is not None or self.hi is not None:
+            parts.append(f"range {self.lo} .. {self.hi}")
+        if self.choices:
+            parts.append("one of " + ", ".join(self.choices))
+        return " ".join(p for p in parts if p)
+
+
+def _leaf_info(f: dataclasses.Field, t: Any, name: str) -> tuple[ParamInfo, type]:
+    m = f.metadata
+    is_array = get_origin(t) is tuple
+    info = ParamInfo(name, tuple if is_array else t, m["unit"], m["lo"], m["hi"], m["desc"],
+                     m["length"], m["choices"])
+    return info, (get_args(t)[0] if is_array else t)
+
+
+def iter_params(cls: type, prefix: str = "") -> Iterator[ParamInfo]:
+    """Every leaf parameter of a schema dataclass, with its dotted ROS name."""
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        if dataclasses.is_dataclass(t):
+            yield from iter_params(t, prefix + f.name + ".")
+        else:
+            yield _leaf_info(f, t, prefix + f.name)[0]
+
+
+def _check_leaf(info: ParamInfo, elem_type: type, value: Any, errors: list[str]) -> Any:
+    name = info.name
+
+    def scalar(v: Any) -> Any:
+        if elem_type is bool:
+            if not isinstance(v, bool):
+                raise TypeError(f"expected true/false, got {v!r}")
+            return v
+        if elem_type is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise TypeError(f"expected an integer, got {v!r}")
+        elif elem_type is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise TypeError(f"expected a number, got {v!r}")
+            v = float(v)
+            if not math.isfinite(v):
+                raise ValueError(f"must be finite, got {v!r}")
+        elif elem_type is str:
+            if not isinstance(v, str):
+                raise TypeError(f"expected a string, got {v!r}")
+            if info.choices and v not in info.choices:
+                raise ValueError(f"{v!r} is not one of {', '.join(info.choices)}")
+            return v
+        if info.lo is not None and v < info.lo or info.hi is not None and v > info.hi:
+            raise ValueError(f"{v!r} is outside {info.lo} .. {info.hi} {info.unit}")
+        return v
+
+    try:
+        if info.type is tuple:
+            if not isinstance(value, (list, tuple)):
+                raise TypeError(f"expected a list of {info.length}, got {value!r}")
+            if info.length is not None and len(value) != info.length:
+                raise ValueError(f"expected {info.length} values, got {len(value)}")
+            return tuple(scalar(v) for v in value)
+        return scalar(value)
+    except (TypeError, ValueError) as exc:
+        errors.append(f"parameter '{name}': {exc} ({info.describe()})")
+        return None
+
+
+def build(cls: type, values: Mapping[str, Any], *, prefix: str = "", errors: list[str] | None = None,
+          source: str = "") -> Any:
+    """Build schema dataclass ``cls`` from a nested mapping, refusing missing, unknown or bad values.
+
+    Raises ParameterError naming every offending parameter (all at once, not just the first).
+    """
+    top = errors is None
+    errors = [] if errors is None else errors
+    n_before = len(errors)
+    if not isinstance(values, Mapping):
+        errors.append(f"parameter '{prefix.rstrip('.') or '<root>'}': expected a mapping, got {values!r}")
+        values = {}
+    hints = get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in values:
+        if key not in known:
+            errors.append(f"parameter '{prefix}{key}': unknown (known here: {', '.join(sorted(known))})")
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        name = prefix + f.name
+        if dataclasses.is_dataclass(t):
+            kwargs[f.name] = build(t, values.get(f.name, {}), prefix=name + ".", errors=errors)
+            continue
+        info, elem = _leaf_info(f, t, name)
+        if f.name not in values or values[f.name] is None:
+            if f.default is not dataclasses.MISSING:
+                kwargs[f.name] = f.default
+                continue
+            errors.append(f"parameter '{name}': missing ({info.describe()})")
+            kwargs[f.name] = None
+            continue
+        kwargs[f.name] = _check_leaf(info, elem, values[f.name], errors)
+    result = cls(**kwargs)
+    # Relations between fields are checked only once each field is valid on its own.
+    if len(errors) == n_before and hasattr(result, "cross_check"):
+        errors.extend(result.cross_check(prefix))
+    if top and errors:
+        where = f" in {source}" if source else ""
+        raise ParameterError(f"invalid parameters{where}:\n  " + "\n  ".join(errors))
+    return result
+
+
+def read_ros_yaml(paths: str | Path | Iterable[str | Path], node: str | None = None) -> dict[str, Any]:
+    """Merge the ``ros__parameters`` of ROS 2 parameter files, as ``--params-file`` would.
+
+    Sections apply in file order: ``/**`` (every node) first, then ``node`` (with or without a
+    leading slash) when given. Later files override earlier ones key by key.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    merged: dict[str, Any] = {}
+    for path in paths:
+        path = Path(path)
+        try:
+            doc = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ParameterError(f"cannot read parameter file {path}: {exc}") from exc
+        if not isinstance(doc, Mapping):
+            raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...' at the top level")
+        for section, body in doc.items():
+            if not isinstance(body, Mapping) or "ros__parameters" not in body:
+                raise ParameterError(f"{path}: section '{section}' has no 'ros__parameters'")
+        wanted = ["/**"] + ([node, "/" + node.lstrip("/")] if node else [])
+        for section in wanted:
+            if section in doc:
+                _deep_merge(merged, doc[section]["ros__parameters"] or {})
+    return merged
+
+
+def _deep_merge(dst: dict[str, Any], src: Mapping[str, Any]) -> None:
+    for k, v in src.items():
+        if isinstance(v, Mapping) and isinstance(dst.get(k), dict):
+            _deep_merge(dst[k], v)
+        else:
+            dst[k] = copy.deepcopy(v)
+
+
+def load_group(cls: type, paths: str | Path | Iterable[str | Path], group: str,
+               node: str | None = None) -> Any:
+    """Build schema ``cls`` from the dotted ``group`` (e.g. ``model``) of ROS 2 parameter files."""
+    paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
+    values: Any = read_ros_yaml(paths, node)
+    for key in group.split("."):
+        values = values.get(key, {}) if isinstance(values, Mapping) else {}
+    return build(cls, values, prefix=group + ".", source=", ".join(str(p) for p in paths))
+
+
+def load_model_params(paths: str | Path | Iterable[str | Path], node: str | None = None) -> ModelParams:
+    """The shared model parameters (the ``model`` group, normally under ``/**``)."""
+    return load_group(ModelParams, paths, "model", node)
+
+
+def load_horizon_params(paths: str | Path | Iterable[str | Path], node: str = "nmpc_controller") -> HorizonParams:
+    """The horizon search settings (``mpc.horizon`` of the nmpc_controller section)."""
+    return load_group(HorizonParams, paths, "mpc.horizon", node)
+
+
+def load_sim_params(paths: str | Path | Iterable[str | Path], node: str = "sim_plant") -> SimParams:
+    """The simulator's parameters (``sim`` of the sim_plant section)."""
+    return load_group(SimParams, paths, "sim", node)
+
+
+def config_dir() -> Path:
+    """The package's config directory: the source tree's, else the installed share/ one."""
+    here = Path(__file__).resolve().parent.parent / "config"
+    if here.is_dir():
+        return here
+    import sys
+
+    return Path(sys.prefix) / "share" / "uav_landing" / "config"
