@@ -1,0 +1,55 @@
+"""What a landing controller looks like to whoever runs it (the closed-loop sim, the node).
+
+Timing follows the paper (Section III): at the start of period k the controller gets the state
+x_q(0) measured now and knows u_q(0), the command already being applied during this period
+(the one it returned last time). It returns u_q(1), which the runner applies during the next
+period. K_opt = 0 means the manoeuvre is complete: motors off now.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class ControlOutput:
+    """One control period's result."""
+
+    u_q: np.ndarray
+    """[zdot_des, phi_des, theta_des, r_des] to apply during the next period; always within bounds."""
+    K_opt: int
+    """The chosen horizon; 0 = manoeuvre complete, cut the motors."""
+    status: str
+    """'ok', or why the command is a fallback ('fallback: ...', 'hover: ...', 'refused: ...')."""
+    solve_ms: float = 0.0
+    """Wall time of this period's solves, all candidate horizons together."""
+    iterations: int = 0
+    """NLP iterations of the chosen candidate."""
+    cost: float = float("nan")
+    """J of the chosen candidate."""
+    plan: np.ndarray | None = None
+    """Predicted quadrotor states x_q(0..K_opt), shape (K_opt + 1, 12)."""
+    candidates: dict[int, float] = field(default_factory=dict)
+    """Cost of every candidate horizon solved this period (inf where it failed)."""
+
+    @property
+    def complete(self) -> bool:
+        return self.K_opt == 0
+
+
+class LandingController(Protocol):
+    """The face every landing controller shows to a runner."""
+
+    dt: float
+
+    def reset(self, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray, u_applied: np.ndarray) -> None:
+        """Start a manoeuvre from here; ``u_applied`` is the command the drone is flying now.
+
+        Does the expensive cold solve (while the drone hovers), so the first period is warm.
+        """
+
+    def step(self, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray) -> ControlOutput:
+        """One period: x_q, x_m (12 each, see models) and u_m = [v, omega] estimated now."""
