@@ -149,6 +149,74 @@ class HorizonParams:
 
 
 @dataclass(frozen=True)
+class CostWeights:
+    """Weights of J = J_L + J_A + J_V (9b)-(12), with DESIGN.md's terminal clearance term."""
+
+    Q_A: tuple[float, ...] = spec("-", 0.0, 1e4, "diagonal of Q_A over x_A = [P_q - P_p, V_q, euler_q, omega_q] (10a)", length=12)
+    R_A: tuple[float, ...] = spec("-", 0.0, 1e4, "diagonal of R_A over Delta u_q (10a)", length=4)
+    delta: float = spec("-", 0.0, 1.0, "delta of w_a (10b): J_A's share left when the robots meet")
+    d_aref: float = spec("m", 0.01, 100.0, "d_a,ref of w_a (10b)")
+    W_V: float = spec("-", 0.0, 1e4, "W_V of w_v: weight of the field-of-view cost J_V (11)")
+    d_vref: float = spec("m", 0.01, 100.0, "d_v,ref of w_v")
+    eps_cone: float = spec("m", 1e-4, 1.0, "eps of J_V's cone quantity, keeps it finite at z_pc = 0")
+    W_L: float = spec("-", 0.0, 100.0, "W_L: price per squared step of the horizon in J_L (12)")
+    Q_L_position: float = spec("1/m^2", 0.0, 1e6, "J_L weight on P_q - P_target")
+    position_huber_m: float = spec("m", 0.0, 10.0, "J_L's position term turns from quadratic to linear beyond this error (0: quadratic throughout)")
+    Q_L_velocity: float = spec("s^2/m^2", 0.0, 1e6, "J_L weight on V_q - V_p")
+    Q_L_alignment: float = spec("-", 0.0, 1e6, "J_L weight on 2 (1 - cos gamma_i), the smooth alignment of each axis")
+    Q_L_rate: float = spec("s^2", 0.0, 1e6, "J_L weight on omega_q - R_q^T R_p omega_p")
+    Q_lambda: float = spec("1/m^2", 0.0, 1e8, "terminal clearance weight on lambda_qp(x_K)^2: touch down, do not hover above")
+    slack_penalty: float = spec("1/m", 0.0, 1e8, "L1 price of softening the collision constraint g_c")
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """How the inner NLPs are solved."""
+
+    backend: str = spec("-", desc="NLP solver: fatrop (structure-exploiting) or ipopt (reference)", choices=("fatrop", "ipopt"))
+    max_iter: int = spec("-", 1, 1000, "iteration cap of one inner solve; a feasible iterate at the cap is used")
+    tol: float = spec("-", 1e-10, 1.0, "convergence tolerance of one inner solve")
+    mu_init: float = spec("-", 1e-8, 10.0, "initial barrier parameter; small, because every solve is warm-started")
+    feasibility_tol: float = spec("-", 1e-9, 1.0, "largest constraint violation of an iterate still accepted")
+    cold_max_iter: int = spec("-", 1, 5000, "iteration cap of the cold solve before the manoeuvre")
+    max_failures: int = spec("-", 1, 100, "periods of failed solves flown on the shifted plan before hovering")
+    lambda_eps: float = spec("-", 0.0, 0.1, "smoothing of the support value in g_c (collision.support_value)")
+    jit: bool = spec("-", desc="compile the NLP functions to C (cached on disk; needs gcc)")
+
+
+@dataclass(frozen=True)
+class ConstraintSettings:
+    """How the constraints (9e)-(9f) are posed."""
+
+    input_constraint: str = spec("-", desc="input bound on the free inputs: the box (3) or the superellipse g_b (14)", choices=("box", "superellipse"))
+    approach_speed_mps: float = spec("m/s", 0.01, 5.0, "funnel of g_c: the hull keeps v (K - k) dt clear of the plane at step k")
+    clearance_margin_m: float = spec("m", 0.0, 1.0, "largest clearance the funnel asks for")
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    """Everything the nmpc_controller node needs beyond the shared model."""
+
+    horizon: HorizonParams = spec("-", desc="outer horizon search")
+    weights: CostWeights = spec("-", desc="cost weights")
+    constraints: ConstraintSettings = spec("-", desc="constraints")
+    solver: SolverSettings = spec("-", desc="inner solver")
+
+    def cross_check(self, prefix: str) -> list[str]:
+        return solver_compatibility(self.solver.backend, self.constraints.input_constraint, prefix)
+
+
+def solver_compatibility(backend: str, input_constraint: str, prefix: str = "mpc.") -> list[str]:
+    """Combinations of backend and formulation that are known not to work, with the reason."""
+    if backend == "fatrop" and input_constraint == "superellipse":
+        # Measured: from an all-zero input guess (hover), the gradient of sum (u/u_B)^16
+        # vanishes and fatrop never returns; a hang is no fallback for a flying drone.
+        return [f"parameter '{prefix}constraints.input_constraint': 'superellipse' needs "
+                f"{prefix}solver.backend 'ipopt' (fatrop stalls where g_b's gradient vanishes, at u = 0)"]
+    return []
+
+
+@dataclass(frozen=True)
 class PlantMismatch:
     """How the simulated plant differs from the controller's model (multiplicative errors)."""
 
@@ -286,6 +354,9 @@ def build(cls: type, values: Mapping[str, Any], *, prefix: str = "", errors: lis
             kwargs[f.name] = build(t, values.get(f.name, {}), prefix=name + ".", errors=errors)
             continue
         info, elem = _leaf_info(f, t, name)
+        if info.type is tuple and dataclasses.is_dataclass(elem):
+            kwargs[f.name] = _build_records(elem, values.get(f.name), name, errors)
+            continue
         if f.name not in values or values[f.name] is None:
             if f.default is not dataclasses.MISSING:
                 kwargs[f.name] = f.default
@@ -302,6 +373,14 @@ def build(cls: type, values: Mapping[str, Any], *, prefix: str = "", errors: lis
         where = f" in {source}" if source else ""
         raise ParameterError(f"invalid parameters{where}:\n  " + "\n  ".join(errors))
     return result
+
+
+def _build_records(cls: type, items: Any, name: str, errors: list[str]) -> tuple[Any, ...]:
+    """A non-empty list of records, each a ``cls`` mapping, named ``name[i]`` in errors."""
+    if not isinstance(items, list) or not items:
+        errors.append(f"parameter '{name}': expected a non-empty list of records, got {items!r}")
+        return ()
+    return tuple(build(cls, item, prefix=f"{name}[{i}].", errors=errors) for i, item in enumerate(items))
 
 
 def read_ros_yaml(paths: str | Path | Iterable[str | Path], node: str | None = None) -> dict[str, Any]:
@@ -357,6 +436,11 @@ def load_model_params(paths: str | Path | Iterable[str | Path], node: str | None
 def load_horizon_params(paths: str | Path | Iterable[str | Path], node: str = "nmpc_controller") -> HorizonParams:
     """The horizon search settings (``mpc.horizon`` of the nmpc_controller section)."""
     return load_group(HorizonParams, paths, "mpc.horizon", node)
+
+
+def load_mpc_params(paths: str | Path | Iterable[str | Path], node: str = "nmpc_controller") -> MpcParams:
+    """The controller's own parameters (``mpc`` of the nmpc_controller section)."""
+    return load_group(MpcParams, paths, "mpc", node)
 
 
 def load_sim_params(paths: str | Path | Iterable[str | Path], node: str = "sim_plant") -> SimParams:
