@@ -1,0 +1,324 @@
+"""The simulated plant: the true quadrotor, the robot on its ground plane, contact and its judgement.
+
+The quadrotor is :class:`QuadrotorModel` with the plant's own parameters (the nominal ones
+scaled by ``SimParams.mismatch``), integrated by RK4 at ``SimParams.rate_hz``, in constant wind
+plus Gauss-Markov gusts. The robot follows the scenario's trajectory with the exact
+:meth:`MobileRobotModel.step`, split where a segment changes. After every physics step the
+plant checks for an outcome; the first contact decides (DESIGN.md section 8).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from uav_landing.collision import lambda_qp, support_value
+from uav_landing.geometry import euler_to_R, rot_z
+from uav_landing.models import MobileRobotModel, PlatformGeometry, QuadrotorModel
+from uav_landing.models.mobile_robot import attitude_on_ground
+from uav_landing.params import ModelParams, SimParams, SuperellipsoidParams
+from uav_landing.sim.scenario import Scenario, ScenarioError
+
+GUST_TIME_CONSTANT_S = 1.0
+TIP_OVER_DEG = 75.0
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+def true_quadrotor(model: ModelParams, sim: SimParams) -> QuadrotorModel:
+    """The plant's quadrotor: the nominal parameters with ``sim.mismatch`` applied, RK4 at the physics rate."""
+    m = sim.mismatch
+    b = model.quadrotor
+    body = dataclasses.replace(
+        b, mass=b.mass * m.mass_scale, Ixx=b.Ixx * m.inertia_scale, Iyy=b.Iyy * m.inertia_scale,
+        Izz=b.Izz * m.inertia_scale, drag_linear=tuple(d * m.drag_scale for d in b.drag_linear),
+        drag_angular=tuple(d * m.drag_scale for d in b.drag_angular))
+    names = ("K_zdot", "K_phi", "K_p", "K_theta", "K_q", "K_r")
+    gains = dataclasses.replace(model.low_level, **{
+        n: getattr(model.low_level, n) * s for n, s in zip(names, m.gain_scale)})
+    return QuadrotorModel(body, gains, dt=1.0 / sim.rate_hz, integrator="rk4", substeps=1)
+
+
+class MotorsOffQuadrotor(QuadrotorModel):
+    """The same rigid body with the rotors stopped: free fall with drag, no thrust and no torque."""
+
+    def thrust_torque(self, x: Any, u: Any) -> tuple[float, float, float, float]:
+        return 0.0, 0.0, 0.0, 0.0
+
+
+def motors_off(quad: QuadrotorModel) -> MotorsOffQuadrotor:
+    return MotorsOffQuadrotor(quad.body, quad.gains, quad.dt, quad.integrator, quad.substeps)
+
+
+def contact_point(x_q: np.ndarray, n: np.ndarray, se: SuperellipsoidParams) -> np.ndarray:
+    """World point of the superellipsoid deepest along -n: where it first meets a plane of normal n.
+
+    The support function h(V) = max_y V.y is the norm dual to the superellipsoid's, and its
+    maximiser is its gradient: y* = grad h(V), y*_i = r_i sign(V_i) |r_i V_i|^(p-1) / h^(p-1),
+    p = 2 nu / (2 nu - 1). The deepest point towards the plane is -y* for V = R_q^T n.
+    """
+    R_q = euler_to_R(x_q[6:9])
+    V = R_q.T @ n
+    r = np.array([se.a, se.b, se.c])
+    p = 2.0 * se.nu / (2.0 * se.nu - 1.0)
+    h = support_value(V, r, se.nu)
+    y = r * np.sign(V) * np.abs(r * V) ** (p - 1.0) / h ** (p - 1.0)
+    return x_q[0:3] - R_q @ y
+
+
+def marker_corners(P_p: np.ndarray, R_p: np.ndarray, size_m: float) -> np.ndarray:
+    """The marker's corners in the world, OpenCV order (top-left, top-right, bottom-right, bottom-left).
+
+    The marker lies in the platform plane at its centre, top edge towards the platform's front
+    (DESIGN.md section 8): the marker's x (image right) is -y_p, its y (image top) is +x_p.
+    """
+    s = size_m / 2.0
+    local = np.array([[s, s, 0.0], [s, -s, 0.0], [-s, -s, 0.0], [-s, s, 0.0]])
+    return P_p + local @ R_p.T
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip(np.dot(a, b), -1.0, 1.0))))
+
+
+def trim(quad: QuadrotorModel, P: np.ndarray, V: np.ndarray, yaw: float,
+         wind: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x_q, u_trim): steady flight of ``quad`` at velocity V and heading ``yaw`` in constant ``wind``.
+
+    Solves roll, pitch and zdot_des for zero acceleration with the model itself (Newton, finite
+    differences). zdot_des is V_z plus the offset that the proportional vertical-speed loop needs
+    against the vertical share of the drag: a fraction of a mm/s in level flight.
+    """
+    def state(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.concatenate([P, V, [z[0], z[1], yaw], np.zeros(3)])
+        return x, np.array([z[2], z[0], z[1], 0.0])
+
+    def accel(z: np.ndarray) -> np.ndarray:
+        return quad.xdot(*state(z), wind)[3:6]
+
+    z = np.array([0.0, 0.0, V[2]])
+    for _ in range(30):
+        a = accel(z)
+        if np.max(np.abs(a)) < 1e-12:
+            break
+        J = np.column_stack([(accel(z + 1e-7 * e) - a) / 1e-7 for e in np.eye(3)])
+        z = z - np.linalg.solve(J, a)
+    if np.max(np.abs(accel(z))) > 1e-9:
+        raise ScenarioError(f"quad.start_velocity_mps: no steady flight found at {V.tolist()} m/s")
+    return state(z)
+
+
+class GaussMarkovGust:
+    """Gusts g (3 axes): first-order Gauss-Markov, g' = -g / tau + white noise, stationary std ``std``.
+
+    Discretised exactly at step h: g_{k+1} = a g_k + std sqrt(1 - a^2) w_k, a = exp(-h / tau).
+    It starts calm (g = 0), so a scenario's start is the steady flight it claims to be.
+    """
+
+    def __init__(self, std: float, tau: float, h: float, rng: np.random.Generator):
+        self.a = math.exp(-h / tau)
+        self.b = std * math.sqrt(1.0 - self.a**2)
+        self.rng = rng
+        self.value = np.zeros(3)
+
+    def step(self) -> np.ndarray:
+        self.value = self.a * self.value + self.b * self.rng.standard_normal(3)
+        return self.value
+
+
+@dataclass(frozen=True)
+class Contact:
+    """The touchdown quantities at one instant, against the platform."""
+
+    point: np.ndarray
+    """The superellipsoid's support point towards the platform plane, world."""
+    point_platform: np.ndarray
+    """Its (x, y) in the platform frame."""
+    relative_velocity: np.ndarray
+    """V_q minus the platform's material-point velocity at ``point``, world."""
+    relative_speed: float
+    tilt_deg: float
+    """Angle between body z and the platform normal."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How the flight ended."""
+
+    kind: str
+    """'landed', 'crashed' or 'timeout'."""
+    time_s: float
+    reason: str = ""
+    """Why it crashed (empty otherwise)."""
+    contact: Contact | None = None
+    """The touchdown quantities at the outcome (None at a timeout)."""
+
+
+@dataclass(frozen=True)
+class InitialState:
+    x_q: np.ndarray
+    x_m: np.ndarray
+    u_m: np.ndarray
+    u_trim: np.ndarray
+
+
+class Plant:
+    """Both robots, stepped at the physics rate; commands arrive through :meth:`send` / :meth:`cut_motors`."""
+
+    def __init__(self, scenario: Scenario, model_params: ModelParams, sim_params: SimParams):
+        self.scenario = scenario
+        self.model_params = scenario.model_params(model_params)
+        self.limits = sim_params.touchdown
+        self.se = self.model_params.superellipsoid
+        self.quad = true_quadrotor(self.model_params, sim_params)
+        self.quad_off = motors_off(self.quad)
+        self.geometry = PlatformGeometry.from_params(scenario.platform)
+        self.half_size = np.asarray(scenario.platform.size_m) / 2.0
+        self.n_ground = scenario.ground_normal()
+        self.h = 1.0 / sim_params.rate_hz
+        self.n_steps_total = int(round(scenario.duration_s * sim_params.rate_hz))
+        d = scenario.disturbances
+        self.wind_const = np.asarray(d.wind_mps, dtype=float)
+        self.latency_s = d.latency_s
+        self.gust = GaussMarkovGust(d.gust_std_mps, GUST_TIME_CONSTANT_S, self.h,
+                                    np.random.default_rng(scenario.seed))
+
+        self.i = 0
+        u_m = scenario.robot_input(0.0)
+        self.x_m = MobileRobotModel.state(np.zeros(3), attitude_on_ground(self.n_ground, 0.0), u_m)
+        self.u_m = u_m
+        P_p, _ = self.geometry.pose(self.x_m)
+        q = scenario.quad
+        psi_m = float(self.x_m[8])
+        R_h = rot_z(psi_m)  # the robot's heading, world z up
+        self.x_q, u_trim = trim(self.quad, P_p + R_h @ np.asarray(q.start_relative_m),
+                                R_h @ np.asarray(q.start_velocity_mps), psi_m + math.radians(q.start_yaw_deg),
+                                self.wind_const)
+        u_B = np.asarray(self.model_params.input_bounds.u_B)
+        if np.any(np.abs(u_trim) > u_B):
+            raise ScenarioError(f"quad.start_velocity_mps: the steady start needs the command "
+                                f"{np.round(u_trim, 3).tolist()}, beyond the input bounds {list(u_B)}")
+        self.initial = InitialState(self.x_q.copy(), self.x_m.copy(), u_m.copy(), u_trim.copy())
+        self.u_applied: np.ndarray | None = u_trim.copy()  # None: motors off
+        self._queue: list[tuple[int, np.ndarray | None]] = []  # (effective step, command or None = off)
+        self._cut = False
+        self.motors_off_time: float | None = None
+        self.min_clearance: float | None = None
+        self._track_clearance()
+
+    @property
+    def t(self) -> float:
+        return self.i * self.h
+
+    @property
+    def motors_on(self) -> bool:
+        return self.u_applied is not None
+
+    def _effective_step(self, t_issue: float) -> int:
+        return math.ceil((t_issue + self.latency_s) / self.h - 1e-9)
+
+    def send(self, u_q: np.ndarray, t_issue: float) -> None:
+        """Command u_q, issued at t_issue; it takes effect latency_s later (the previous one holds)."""
+        if self._cut:
+            raise RuntimeError("the motors were cut: they stay off")
+        self._queue.append((self._effective_step(t_issue), np.array(u_q, dtype=float)))
+
+    def cut_motors(self, t_issue: float) -> None:
+        """Motors off from t_issue + latency_s, for good."""
+        self._cut = True
+        self._queue.append((self._effective_step(t_issue), None))
+
+    def platform_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.geometry.pose(self.x_m)
+
+    def wind(self) -> np.ndarray:
+        return self.wind_const + self.gust.value
+
+    def lambda_platform(self) -> float:
+        P_p, R_p = self.platform_pose()
+        return float(lambda_qp(self.x_q, P_p, R_p[:, 2], self.se))
+
+    def contact(self) -> Contact:
+        """The touchdown quantities of the current state against the platform."""
+        x_q, x_m = self.x_q, self.x_m
+        P_p, R_p = self.geometry.pose(x_m)
+        n_p = R_p[:, 2]
+        P_c = contact_point(x_q, n_p, self.se)
+        V_p, omega_p = self.geometry.velocity(x_m)
+        v_rel = x_q[3:6] - (V_p + np.cross(R_p @ omega_p, P_c - P_p))
+        return Contact(P_c, (R_p.T @ (P_c - P_p))[:2], v_rel, float(np.linalg.norm(v_rel)),
+                       _angle_deg(euler_to_R(x_q[6:9])[:, 2], n_p))
+
+    def step(self) -> Outcome | None:
+        """Advance one physics step; the outcome if the flight ended in it."""
+        while self._queue and self._queue[0][0] <= self.i:
+            self.u_applied = self._queue.pop(0)[1]
+            if self.u_applied is None:
+                self.motors_off_time = self.t
+        wind = self.wind()
+        if self.motors_on:
+            self.x_q = self.quad.step(self.x_q, self.u_applied, wind=wind)
+        else:
+            self.x_q = self.quad_off.step(self.x_q, np.zeros(4), wind=wind)
+        if not np.all(np.isfinite(self.x_q)):
+            raise FloatingPointError(f"plant state not finite at t = {self.t:.3f} s")
+        for u_m, dt in self.scenario.robot_pieces(self.t, self.t + self.h):
+            self.x_m = MobileRobotModel.step(self.x_m, u_m, dt)
+        self.i += 1
+        self.u_m = self.scenario.robot_input(self.t)
+        self.gust.step()
+        self._track_clearance()
+        return self.judge()
+
+    def over_platform(self) -> bool:
+        """Whether the centre projects (along the normal) into the rectangle grown by the superellipsoid's a."""
+        P_p, R_p = self.platform_pose()
+        xy = (R_p.T @ (self.x_q[0:3] - P_p))[:2]
+        return bool(np.all(np.abs(xy) <= self.half_size + self.se.a))
+
+    def _track_clearance(self) -> None:
+        """The smallest -lambda_qp over the platform (:meth:`over_platform`)."""
+        if self.over_platform():
+            clearance = -self.lambda_platform()
+            self.min_clearance = clearance if self.min_clearance is None else min(self.min_clearance, clearance)
+
+    def judge(self) -> Outcome | None:
+        """The outcome at the current state, if any (DESIGN.md section 8)."""
+        P_p, R_p = self.platform_pose()
+        n_p = R_p[:, 2]
+        centre = R_p.T @ (self.x_q[0:3] - P_p)
+        # lambda_qp >= 0 also holds for a body wholly below the plane: only a centre above it
+        # can touch the platform's top face.
+        if centre[2] > 0 and lambda_qp(self.x_q, P_p, n_p, self.se) >= 0:
+            c = self.contact()
+            if np.all(np.abs(c.point_platform) <= self.half_size):
+                return self._judge_contact(c)
+        if centre[2] <= 0 and np.all(np.abs(centre[:2]) <= self.half_size):
+            return self._crash("passed under the platform plane inside its footprint")
+        if lambda_qp(self.x_q, np.zeros(3), self.n_ground, self.se) >= 0:
+            return self._crash("hit the ground")
+        tilt = _angle_deg(euler_to_R(self.x_q[6:9])[:, 2], E3)
+        if tilt > TIP_OVER_DEG:
+            return self._crash(f"tipped over ({tilt:.0f} deg from vertical)")
+        if self.i >= self.n_steps_total:
+            return Outcome("timeout", self.t)
+        return None
+
+    def _judge_contact(self, c: Contact) -> Outcome:
+        lim = self.limits
+        why = []
+        inner = self.half_size - lim.rect_margin_m
+        if not np.all(np.abs(c.point_platform) <= inner):
+            why.append(f"contact at ({c.point_platform[0]:+.3f}, {c.point_platform[1]:+.3f}) m, outside "
+                       f"the platform shrunk by {lim.rect_margin_m:g} m")
+        if c.relative_speed > lim.max_speed_mps:
+            why.append(f"contact speed {c.relative_speed:.2f} m/s > {lim.max_speed_mps:g} m/s")
+        if c.tilt_deg > lim.max_tilt_deg:
+            why.append(f"tilt {c.tilt_deg:.1f} deg from the platform normal > {lim.max_tilt_deg:g} deg")
+        return Outcome("crashed" if why else "landed", self.t, "; ".join(why), c)
+
+    def _crash(self, reason: str) -> Outcome:
+        return Outcome("crashed", self.t, reason, self.contact())
