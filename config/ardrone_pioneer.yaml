@@ -90,3 +90,60 @@ nmpc_controller:
         K_max: 10
         K_init: 10
         search_radius: 1
+      weights:
+        # Started from the prototype's weights (DESIGN.md section 5) and tuned in the closed loop
+        # with the mismatched plant (~150 variants). Q_A over [P_q - P_target (3), V_q (3), euler_q (3),
+        # omega_q (3)] and R_A are the prototype's x 0.32: J_A pulls the attitude to zero along the
+        # horizon, and the weaker it is the closer the nose-up swing gets to the paper's 31.5 deg
+        # (x10 spoils the alignment; x0.32 with the J_L below: 2.6 deg error on paper.yaml).
+        Q_A: [0.64, 0.64, 0.64, 0.16, 0.16, 0.16, 0.16, 0.16, 0.16, 0.016, 0.016, 0.016]
+        R_A: [0.16, 0.64, 0.64, 0.032]
+        delta: 0.17
+        d_aref: 0.5
+        # J_V keeps the marker in view far out; it cannot near touchdown (the marker ends up
+        # under the drone). Higher W_V slows the flat approaches and loses the marker for longer
+        # (flat_static 0.9-1.3 s at 5, 1.1-1.2 s at 20-100) and raises paper.yaml's contact speed
+        # (0.15 m/s at 5, 0.3-0.4 m/s at 20-100); W_V >= 200 raised contact speeds in a prototype.
+        W_V: 5.0
+        d_vref: 0.26
+        eps_cone: 0.05
+        # Tiny against Q_L_position: a larger W_L shortens K before the braking is done.
+        W_L: 0.05
+        Q_L_position: 200.0
+        # 0.1-0.5 m made the flat landings worse (6-9 deg attitude error at 0.1-0.3 m).
+        position_huber_m: 0.0
+        # Alignment and velocity go up together: alignment alone (20 -> 50 -> 200 with velocity
+        # 5) cut the attitude error but raised the contact speed to 0.3-0.7 m/s; with velocity
+        # 41 it lands at 0.1-0.2 m/s and <= 3 deg on paper.yaml and the flat scenarios.
+        Q_L_velocity: 41.0
+        Q_L_alignment: 63.0
+        Q_L_rate: 0.9
+        # Without it the plan ends hovering 2-3 cm above the plane (each cm costs ~0.4 m/s at
+        # contact once the motors stop).
+        Q_lambda: 10000.0
+        slack_penalty: 1000.0
+      constraints:
+        # The box (3) is exact and cheaper for solvers that take bounds natively; the
+        # superellipse (14) was the paper's way to cut constraints for its AL solver.
+        input_constraint: box
+        # The plane constraint alone lets a plan skim the platform with a rotor tip for several
+        # steps before the last one; with a little model error contact then comes early, pitched
+        # and fast. A funnel instead: at step k the hull stays approach_speed (K - k) dt clear of
+        # the plane (capped at clearance_margin), so the first contact is planned at k = K and
+        # the plan closes the last gap at about approach_speed.
+        approach_speed_mps: 0.25
+        clearance_margin_m: 0.15
+      solver:
+        backend: fatrop
+        max_iter: 30
+        tol: 1.0e-4
+        # Warm starts sit near the solution: a small initial barrier halves fatrop's
+        # iterations (23 -> 11 on a typical period) for a 0.1 % cost difference.
+        mu_init: 1.0e-3
+        feasibility_tol: 1.0e-3
+        cold_max_iter: 500
+        max_failures: 3
+        lambda_eps: 0.001
+        # Compile the solvers to C once (about a minute for K = 2..10, cached on disk under
+        # ~/.cache/uav_landing, keyed by the formulation): 2-3x faster periods.
+        jit: true

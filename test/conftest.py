@@ -27,3 +27,14 @@ def rng():
     import numpy as np
 
     return np.random.default_rng(20261214)
+
+
+@pytest.fixture(scope="session")
+def mpc_params():
+    """The shipped controller settings, interpreted: tests never wait for a compiler."""
+    import dataclasses
+
+    from uav_landing.params import load_mpc_params
+
+    mpc = load_mpc_params(CONFIG / "ardrone_pioneer.yaml")
+    return dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False))

@@ -28,6 +28,8 @@ class ControlOutput:
     """Wall time of this period's solves, all candidate horizons together."""
     iterations: int = 0
     """NLP iterations of the chosen candidate."""
+    iterations_total: int = 0
+    """NLP iterations of all candidates together."""
     cost: float = float("nan")
     """J of the chosen candidate."""
     plan: np.ndarray | None = None

@@ -1,0 +1,211 @@
+"""The variable-horizon NMPC: the inner NLP, the horizon search, warm starts and the fail-safes."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from uav_landing.models import MobileRobotModel, QuadrotorModel
+from uav_landing.models.mobile_robot import attitude_on_ground, ground_normal
+from uav_landing.nmpc import NmpcController
+from uav_landing.nmpc.problem import InnerSolution, InnerSolver, predict_platform
+from uav_landing.params import ParameterError
+
+V_ROBOT = 0.25
+
+
+@pytest.fixture(scope="module")
+def controller(model_params, mpc_params):
+    return NmpcController(model_params, mpc_params)
+
+
+def paper_like_start(controller, behind=1.5, above=0.3):
+    """The paper's geometry: robot climbing 13 deg, drone behind and above the platform centre."""
+    x_m = MobileRobotModel.state([0, 0, 0], attitude_on_ground(ground_normal(np.radians(13), 0.0), 0.0),
+                                 (V_ROBOT, 0.0))
+    P_p, _ = controller.geometry.pose(x_m)
+    x_q = np.zeros(12)
+    x_q[0:3] = P_p + [-behind, 0.0, above]
+    x_q[3] = V_ROBOT
+    return x_q, x_m, np.array([V_ROBOT, 0.0])
+
+
+def fly_nominal(controller, x_q, x_m, u_m, periods):
+    """Perfect model: the plant is the controller's own model, integrated finely."""
+    plant = QuadrotorModel(controller.model.quadrotor, controller.model.low_level)
+    controller.reset(x_q, x_m, u_m, np.zeros(4))
+    u = np.zeros(4)
+    outs = []
+    for _ in range(periods):
+        out = controller.step(x_q, x_m, u_m)
+        outs.append((x_q.copy(), u.copy(), out))
+        x_q = plant.step(x_q, u, dt=controller.dt, integrator="rk4", substeps=40)
+        x_m = MobileRobotModel.step(x_m, u_m, controller.dt)
+        u = out.u_q
+    return outs
+
+
+def test_inner_solution_obeys_the_model_the_bounds_and_the_fixed_first_input(controller):
+    x_q, x_m, u_m = paper_like_start(controller, behind=0.8, above=0.25)
+    K = 8
+    pred = predict_platform(x_m, u_m, controller.geometry, controller.dt, K, controller.c_land)
+    u0 = np.array([0.1, 0.05, 0.1, 0.0])
+    sol = controller.solvers[K].solve(x_q, u0, pred, 0.8, np.zeros((K, 4)), max_iter=500)
+    assert sol.usable and sol.status == "converged"
+    np.testing.assert_allclose(sol.U[0], u0, atol=1e-9)  # (9d): u_q(0) is the applied command
+    np.testing.assert_allclose(sol.X[0], x_q, atol=1e-9)
+    f = controller.terms.f_z
+    for k in range(K):  # (9c) with the shared model, to the solver's tolerance
+        np.testing.assert_allclose(sol.X[k + 1], np.asarray(f(sol.X[k], sol.U[k])).ravel(), atol=1e-6)
+    assert np.all(np.abs(sol.U) <= controller.u_B + 1e-6)
+    lam = controller.terms.g_c_map(sol.X[2:], pred, range(2, K + 1))
+    assert np.all(lam <= 1e-4)  # never through the platform plane
+
+
+def test_horizon_search_keeps_the_cheapest_candidate_and_recentres(controller):
+    x_q, x_m, u_m = paper_like_start(controller, behind=0.6, above=0.2)
+    controller.reset(x_q, x_m, u_m, np.zeros(4))
+    controller.K_mean = 5
+    out = controller.step(x_q, x_m, u_m)
+    assert set(out.candidates) == {4, 5, 6}
+    assert out.K_opt == min(out.candidates, key=out.candidates.get)
+    assert out.cost == pytest.approx(out.candidates[out.K_opt])
+    assert controller.K_mean == out.K_opt
+    # the plan has K_opt steps and the command sent is its u_q(1)
+    assert out.plan.shape == (out.K_opt + 1, 12)
+    np.testing.assert_allclose(out.u_q, controller.plan.U[1])
+
+
+def test_candidates_are_clipped_to_zero_and_k_max(controller, mpc_params):
+    controller.K_mean = mpc_params.horizon.K_max
+    assert controller._candidates() == [9, 10]
+    controller.K_mean = 0
+    assert controller._candidates() == [0, 1]
+
+
+def test_next_period_is_warm_started_from_the_shifted_plan(controller, monkeypatch):
+    x_q, x_m, u_m = paper_like_start(controller)
+    controller.reset(x_q, x_m, u_m, np.zeros(4))
+    first = controller.step(x_q, x_m, u_m)
+    plan_U = controller.plan.U.copy()
+    guesses = {}
+    original = InnerSolver.solve
+
+    def spy(self, x_q0, u_q0, pred, d_init, V_guess, max_iter=None):
+        guesses[self.K] = (u_q0.copy(), V_guess.copy())
+        return original(self, x_q0, u_q0, pred, d_init, V_guess, max_iter)
+
+    monkeypatch.setattr(InnerSolver, "solve", spy)
+    x_next = QuadrotorModel.from_params(controller.model).step(x_q, np.zeros(4))
+    controller.step(x_next, MobileRobotModel.step(x_m, u_m, controller.dt), u_m)
+    for K, (u0, V) in guesses.items():
+        np.testing.assert_allclose(u0, first.u_q)  # u_q(0) is what was sent last period
+        np.testing.assert_allclose(V[0], plan_U[2])  # u_q(1) guess = the old plan's u_q(2)
+        n = min(K, len(plan_U) - 2)
+        np.testing.assert_allclose(V[:n], plan_U[2:2 + n])
+
+
+def test_a_warm_solve_needs_far_fewer_iterations_than_a_cold_one(controller):
+    x_q, x_m, u_m = paper_like_start(controller, behind=1.0, above=0.25)
+    K = 10
+    pred = predict_platform(x_m, u_m, controller.geometry, controller.dt, K, controller.c_land)
+    cold = controller.solvers[K].solve(x_q, np.zeros(4), pred, 1.0, np.zeros((K, 4)), max_iter=500)
+    guess = np.vstack([cold.U[2:], cold.U[-1:], cold.U[-1:]])  # shifted by one period
+    x_next = QuadrotorModel.from_params(controller.model).step(x_q, np.zeros(4))
+    pred_next = predict_platform(MobileRobotModel.step(x_m, u_m, controller.dt), u_m, controller.geometry,
+                                 controller.dt, K, controller.c_land)
+    warm = controller.solvers[K].solve(x_next, cold.U[1], pred_next, 1.0, guess)
+    assert cold.usable and warm.usable
+    assert warm.iterations < cold.iterations / 2
+
+
+def test_a_failed_period_flies_the_shifted_plan_then_hovers(controller, monkeypatch, mpc_params):
+    x_q, x_m, u_m = paper_like_start(controller)
+    controller.reset(x_q, x_m, u_m, np.zeros(4))
+    controller.step(x_q, x_m, u_m)
+    plan_U = controller.plan.U.copy()
+    monkeypatch.setattr(InnerSolver, "solve", lambda self, *a, **k: InnerSolution(
+        self.K, np.zeros((self.K + 1, 12)), np.zeros((self.K, 4)), np.inf, 30, False, "failed"))
+    out = controller.step(x_q, x_m, u_m)
+    assert out.status.startswith("fallback") and "shifted plan" in out.status
+    np.testing.assert_allclose(out.u_q, plan_U[2])
+    assert out.K_opt >= 1  # a fallback never cuts the motors
+    statuses = [controller.step(x_q, x_m, u_m).status for _ in range(mpc_params.solver.max_failures)]
+    assert statuses[-1].startswith("hover")
+    assert np.all(controller.step(x_q, x_m, u_m).u_q == 0.0)
+
+
+@pytest.mark.parametrize("field, index", [("x_q", 7), ("x_m", 0), ("u_m", 1)])
+def test_non_finite_inputs_never_reach_the_solver_or_the_drone(controller, monkeypatch, field, index):
+    x_q, x_m, u_m = paper_like_start(controller)
+    controller.reset(x_q, x_m, u_m, np.zeros(4))
+    controller.step(x_q, x_m, u_m)
+    called = []
+    monkeypatch.setattr(InnerSolver, "solve", lambda self, *a, **k: called.append(self.K))
+    args = {"x_q": x_q.copy(), "x_m": x_m.copy(), "u_m": u_m.copy()}
+    args[field][index] = np.nan
+    out = controller.step(**args)
+    assert not called
+    assert out.status.startswith("refused")
+    assert np.all(np.isfinite(out.u_q)) and np.all(np.abs(out.u_q) <= controller.u_B)
+    with pytest.raises(ValueError, match="non-finite"):
+        controller.reset(**args, u_applied=np.zeros(4))
+
+
+def test_commands_are_clipped_to_the_bounds(controller):
+    u = controller._clip(np.array([3.0, -1.0, 0.2, 9.0]))
+    np.testing.assert_allclose(u, [1.0, -0.35, 0.2, np.pi / 2])
+
+
+def test_with_a_perfect_model_it_lands_and_k_opt_counts_down(controller):
+    """Nominal plant: the horizon stays at K_max while far, then falls by one per period."""
+    x_q, x_m, u_m = paper_like_start(controller)
+    outs = fly_nominal(controller, x_q, x_m, u_m, 30)
+    Ks = [o.K_opt for _, _, o in outs]
+    assert Ks[0] == 10
+    first_drop = next(i for i, K in enumerate(Ks) if K < 10)
+    assert first_drop >= 3
+    tail = Ks[first_drop:Ks.index(0) + 1] if 0 in Ks else Ks[first_drop:]
+    steps = -np.diff(tail)
+    assert np.all(steps >= 0) and np.mean(steps == 1) >= 0.7
+    assert 0 in Ks
+
+
+def test_superellipse_inputs_are_selectable_and_inside_g_b(model_params, mpc_params):
+    mpc = dataclasses.replace(mpc_params, constraints=dataclasses.replace(
+        mpc_params.constraints, input_constraint="superellipse"))
+    ctrl = NmpcController(model_params, mpc, backend="ipopt")
+    x_q, x_m, u_m = paper_like_start(ctrl)
+    ctrl.reset(x_q, x_m, u_m, np.zeros(4))
+    out = ctrl.step(x_q, x_m, u_m)
+    assert out.status == "ok"
+    g = np.sum((ctrl.plan.U[1:] / ctrl.u_B) ** (2 * model_params.input_bounds.mu), axis=1) - 1.0
+    assert np.all(g <= 1e-6)
+    # and it uses the bound: a far target asks for nearly full inputs
+    assert g.max() > -0.3
+
+
+def test_superellipse_with_fatrop_is_refused_with_the_reason(model_params, mpc_params):
+    mpc = dataclasses.replace(mpc_params, constraints=dataclasses.replace(
+        mpc_params.constraints, input_constraint="superellipse"))
+    with pytest.raises(ParameterError, match="'mpc.constraints.input_constraint'.*needs mpc.solver.backend 'ipopt'"):
+        NmpcController(model_params, mpc)
+
+
+def test_platform_prediction_is_the_robot_model_stepped_with_u_m_held(controller):
+    """The vectorised prediction equals (7) stepped K times and mapped through (8)."""
+    x_m = MobileRobotModel.state([0.3, -0.2, 0.05], attitude_on_ground(ground_normal(0.2, 1.0), 0.4), (0.4, 0.3))
+    u_m = np.array([0.4, 0.3])
+    geo, dt = controller.geometry, controller.dt
+    pred = predict_platform(x_m, u_m, geo, dt, 10, 0.075)
+    x = x_m
+    for k in range(11):
+        P, R = geo.pose(x)
+        V, omega_p = geo.velocity(x)
+        np.testing.assert_allclose(pred.P_p[k], P, atol=1e-12)
+        np.testing.assert_allclose(pred.R_p[k], R, atol=1e-12)
+        np.testing.assert_allclose(pred.P_target[k], geo.landing_target(x, 0.075), atol=1e-12)
+        np.testing.assert_allclose(pred.omega_p[k], R @ omega_p, atol=1e-12)
+        # the target's velocity: platform velocity (8b) plus the turn about the target's lever arm
+        np.testing.assert_allclose(pred.V_target[k], V + np.cross(R @ omega_p, pred.P_target[k] - P), atol=1e-12)
+        x = MobileRobotModel.step(x, u_m, dt)

@@ -1,0 +1,193 @@
+"""The variable-horizon NMPC (Section III-D): the outer search over K around K_mean.
+
+Each period: predict the platform, solve the inner NLP for every feasible candidate
+K_mean - r .. K_mean + r, keep the cheapest (K_opt, X, U), set K_mean = K_opt and send u_q(1).
+K_opt = 0 ends the manoeuvre (motors off). Nothing unsafe leaves this class: non-finite inputs
+are refused, a period whose solves all fail flies the previous plan shifted by one step, and
+after ``max_failures`` such periods the command is hover; every command is clipped to u_B.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from uav_landing.control import ControlOutput
+from uav_landing.models import PlatformGeometry
+from uav_landing.nmpc.jit import cache_dir
+from uav_landing.nmpc.problem import CostTerms, InnerSolution, InnerSolver, compile_solver, predict_platform
+from uav_landing.params import ModelParams, MpcParams, load_model_params, load_mpc_params
+
+HOVER = np.zeros(4)
+
+
+@dataclass
+class _Plan:
+    """The plan being flown: from the period it was made in, K steps of inputs and states."""
+
+    K: int
+    X: np.ndarray  # (K+1, 12)
+    U: np.ndarray  # (K, 4), U[0] = the command applied while it was made
+
+    def shifted(self) -> "_Plan":
+        """The same plan one period later (what the drone should now be doing)."""
+        return _Plan(max(self.K - 1, 0), self.X[1:], self.U[1:])
+
+
+class NmpcController:
+    """Variable-horizon NMPC; see :class:`uav_landing.control.LandingController` for the timing."""
+
+    def __init__(self, model: ModelParams, mpc: MpcParams, backend: str | None = None):
+        self.model = model
+        self.mpc = mpc
+        self.dt = model.dt
+        self.backend = backend or mpc.solver.backend
+        self.terms = CostTerms(model, mpc)
+        self.geometry = PlatformGeometry.from_params(model.platform)
+        self.u_B = np.array(model.input_bounds.u_B)
+        self.c_land = model.superellipsoid.c
+        K_max = mpc.horizon.K_max
+        if mpc.solver.jit:
+            self._compile_missing(range(2, K_max + 1))
+        # Every inner NLP is built here, once; a period only fills in parameters and guesses.
+        self.solvers = {K: InnerSolver(self.terms, K, mpc, self.backend, jit=mpc.solver.jit)
+                        for K in range(2, K_max + 1)}
+        self.K_mean = mpc.horizon.K_init
+        self.u_applied = HOVER.copy()
+        self.plan: _Plan | None = None
+        self.failures = 0
+        self.done = False
+
+    @classmethod
+    def from_files(cls, paths: Iterable[str | Path], model: ModelParams | None = None,
+                   backend: str | None = None) -> "NmpcController":
+        """Build from ROS 2 parameter files (``model`` may override, e.g. a scenario's platform)."""
+        paths = list(paths)
+        return cls(model or load_model_params(paths, "nmpc_controller"),
+                   load_mpc_params(paths, "nmpc_controller"), backend)
+
+    def _compile_missing(self, horizons: Iterable[int]) -> None:
+        """Compile the solvers not yet in the cache, one worker process per core."""
+        missing = [K for K in horizons
+                   if not InnerSolver(self.terms, K, self.mpc, self.backend, jit=True, build=False)
+                   .cache_path().is_file()]
+        if not missing:
+            return
+        print(f"uav_landing: compiling the {self.backend} solvers for K = {', '.join(map(str, missing))} "
+              f"once (cached in {cache_dir()}) ...", file=sys.stderr, flush=True)
+        workers = min(len(missing), os.cpu_count() or 1)
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            list(pool.map(compile_solver, *zip(*[(self.model, self.mpc, K, self.backend) for K in missing])))
+
+    # -- the LandingController face ----------------------------------------------------------
+    def reset(self, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray, u_applied: np.ndarray) -> None:
+        """Start a manoeuvre: a cold solve at K_init (many iterations, before the flight)."""
+        self.K_mean = self.mpc.horizon.K_init
+        self.u_applied = self._clip(np.asarray(u_applied, dtype=float))
+        self.plan = None
+        self.failures = 0
+        self.done = False
+        if not self._finite(x_q, x_m, u_m):
+            raise ValueError("cannot start a manoeuvre from a non-finite state")
+        K = max(self.K_mean, 2)
+        pred = predict_platform(x_m, u_m, self.geometry, self.dt, self.mpc.horizon.K_max, self.c_land)
+        guess = np.tile(self.u_applied, (K, 1))
+        sol = self.solvers[K].solve(x_q, self.u_applied, pred, self._d_init(x_q, pred), guess,
+                                    max_iter=self.mpc.solver.cold_max_iter)
+        if sol.usable:  # the first period starts warm from it
+            self.plan = _Plan(K, sol.X, sol.U)
+
+    def step(self, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray) -> ControlOutput:
+        t0 = time.perf_counter()
+        if self.done:
+            return ControlOutput(HOVER.copy(), 0, "complete")
+        if not self._finite(x_q, x_m, u_m):
+            return self._fallback("refused: non-finite state or platform input", t0)
+        x_q, x_m, u_m = (np.asarray(a, dtype=float) for a in (x_q, x_m, u_m))
+        K_max = self.mpc.horizon.K_max
+        pred = predict_platform(x_m, u_m, self.geometry, self.dt, K_max, self.c_land)
+        d_init = self._d_init(x_q, pred)
+        best: InnerSolution | None = None
+        candidates: dict[int, float] = {}
+        total_iterations = 0
+        for K in self._candidates():
+            if K <= 1:
+                J, X = self.terms.rollout_cost(K, x_q, self.u_applied, pred, d_init)
+                sol = InnerSolution(K, X, np.tile(self.u_applied, (K, 1)), J, 0, np.isfinite(J), "roll-out")
+            else:
+                sol = self.solvers[K].solve(x_q, self.u_applied, pred, d_init, self._guess(K))
+            candidates[K] = sol.cost if sol.usable else np.inf
+            total_iterations += sol.iterations
+            if sol.usable and (best is None or sol.cost < best.cost):
+                best = sol
+        if best is None:
+            return self._fallback("fallback: every candidate horizon failed", t0, candidates)
+        self.failures = 0
+        self.K_mean = best.K
+        self.plan = _Plan(best.K, best.X, best.U)
+        if best.K == 0:
+            self.done = True
+            return ControlOutput(HOVER.copy(), 0, "complete", self._ms(t0), 0, total_iterations,
+                                 best.cost, best.X, candidates)
+        # u_q(1) of the plan; a K = 1 plan has none and holds u_q(0) for its last period
+        u_next = self._clip(best.U[1] if best.K >= 2 else best.U[0])
+        self.u_applied = u_next
+        return ControlOutput(u_next, best.K, "ok", self._ms(t0), best.iterations, total_iterations,
+                             best.cost, best.X, candidates)
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _candidates(self) -> list[int]:
+        r, K_max = self.mpc.horizon.search_radius, self.mpc.horizon.K_max
+        return [K for K in range(self.K_mean - r, self.K_mean + r + 1) if 0 <= K <= K_max]
+
+    def _guess(self, K: int) -> np.ndarray:
+        """u_q(1..K) for a candidate K: the last plan shifted by one period, its last input held."""
+        if self.plan is None or self.plan.K < 2:
+            return np.tile(self.u_applied, (K, 1))
+        U = self.plan.U[2:]  # u_q(2..K_prev-1) of the previous plan = u_q(1..) of this one
+        if len(U) == 0:
+            U = self.plan.U[-1:]
+        idx = np.minimum(np.arange(K), len(U) - 1)
+        return U[idx]
+
+    def _fallback(self, why: str, t0: float, candidates: dict[int, float] | None = None) -> ControlOutput:
+        self.failures += 1
+        if self.plan is not None and self.failures <= self.mpc.solver.max_failures:
+            self.plan = self.plan.shifted()
+            if self.plan.K >= 2:
+                u_next = self._clip(self.plan.U[1])
+                self.u_applied = u_next
+                # a fallback never ends the manoeuvre: it keeps at least one step to go
+                return ControlOutput(u_next, max(self.plan.K, 1), f"{why}; flying the shifted plan",
+                                     self._ms(t0), plan=self.plan.X, candidates=candidates or {})
+        self.plan = None
+        self.u_applied = HOVER.copy()
+        self.K_mean = self.mpc.horizon.K_init
+        return ControlOutput(HOVER.copy(), max(self.K_mean, 1), f"hover: {why}", self._ms(t0),
+                             candidates=candidates or {})
+
+    def _clip(self, u: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(u, dtype=float), -self.u_B, self.u_B)
+
+    def _d_init(self, x_q: np.ndarray, pred) -> float:
+        # to the landing target, not the robot's origin: it must reach 0 at touchdown
+        return float(np.linalg.norm(x_q[0:3] - pred.P_target[0]))
+
+    @staticmethod
+    def _finite(*arrays: np.ndarray) -> bool:
+        try:
+            return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in arrays)
+        except (TypeError, ValueError):
+            return False
+
+    @staticmethod
+    def _ms(t0: float) -> float:
+        return (time.perf_counter() - t0) * 1e3

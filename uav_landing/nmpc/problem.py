@@ -1,0 +1,380 @@
+"""The inner NLP (9) for a given horizon K, built once per K and solved warm every period.
+
+Layout, chosen so that fatrop's structure detection sees an optimal control problem:
+
+- the state of stage k is z_k = [x_q(k), u_q(k)]: the quadrotor state and the command applied
+  during period k. Carrying the command as a state keeps Delta u (10a) inside a stage, and
+  fixes u_q(0) (9d) through the initial state rather than by an equality on a stage-0 input;
+- the control of stage k is c_k = [u_q(k+1), s_k]: the next command and, for k >= 2, the
+  slack s_k that softens g_c(x_q(k)) <= 0 (9e) as an exact L1 penalty. x_q(1) is fixed by
+  u_q(0) whatever the integrator, so g_c starts at k = 2;
+- the terminal stage K carries its own slack s_K; u_q(K) is never applied, so its only cost is
+  the Delta u regulariser that makes it equal to u_q(K - 1);
+- within each stage the dynamics rows come first, then that stage's path constraints.
+
+The mobile robot's prediction (constant u_m over the horizon, Section III) is computed
+numerically before the solve and enters as parameters, stage by stage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import casadi as ca
+import numpy as np
+
+from uav_landing.collision import g_b, lambda_qp
+from uav_landing.geometry import euler_to_R
+from uav_landing.nmpc.jit import cache_path, cached_nlpsol
+from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry, QuadrotorModel
+from uav_landing.params import CostWeights, ModelParams, MpcParams, ParameterError, solver_compatibility
+
+NX = 12
+NU = 4
+NZ = NX + NU
+# per-stage parameters: P_p (3), R_p (9, column-major), P_target (3), V_target (3), omega_p in
+# the world frame (3)
+NP_STAGE = 21
+# Cost weights and input bounds are NLP parameters, not constants: a change made on a running
+# controller takes effect at the next period without rebuilding (or recompiling) anything.
+# Order: Q_A (12), R_A (4), W_L, Q_L position, velocity, alignment, rate, Q_lambda, slack
+# penalty, eps_cone, u_B (4), position_huber.
+NP_WEIGHTS = 12 + 4 + 8 + 4 + 1
+NP_HEAD = NX + NU + 2 + NP_WEIGHTS  # x_q0, u_q0, w_a, w_v, weights
+
+
+def weight_vector(w: CostWeights, u_B: Sequence[float]) -> np.ndarray:
+    """The NLP's weight parameters, in the order the problem reads them."""
+    return np.array([*w.Q_A, *w.R_A, w.W_L, w.Q_L_position, w.Q_L_velocity, w.Q_L_alignment,
+                     w.Q_L_rate, w.Q_lambda, w.slack_penalty, w.eps_cone, *u_B, w.position_huber_m],
+                    dtype=float)
+
+
+@dataclass
+class PlatformPrediction:
+    """The platform over the horizon k = 0..K, from the mobile robot's model with u_m held."""
+
+    P_p: np.ndarray        # (K+1, 3) platform centre
+    R_p: np.ndarray        # (K+1, 3, 3) platform orientation
+    P_target: np.ndarray   # (K+1, 3) where the quadrotor's centre sits when landed
+    V_target: np.ndarray   # (K+1, 3) velocity of that point
+    omega_p: np.ndarray    # (K+1, 3) platform angular velocity, world frame
+
+    def __post_init__(self) -> None:
+        # one row of NLP parameters per stage, in the order the problem reads them
+        self.table = np.hstack([self.P_p, self.R_p.transpose(0, 2, 1).reshape(-1, 9), self.P_target,
+                                self.V_target, self.omega_p])
+
+    def stage_params(self, k: int) -> np.ndarray:
+        return self.table[k]
+
+
+def predict_platform(x_m: np.ndarray, u_m: np.ndarray, geometry: PlatformGeometry, dt: float,
+                     K: int, c_land: float) -> PlatformPrediction:
+    """Propagate the robot with (7) and constant u_m, and map it to the platform with (8)."""
+    u_m = np.asarray(u_m, dtype=float)
+    P_m, R_m = MobileRobotModel.arc(np.asarray(x_m, dtype=float), u_m, dt * np.arange(K + 1))
+    R_p = R_m @ geometry.R_mp
+    P_p = P_m + R_m @ geometry.T_p
+    omega_world = u_m[1] * R_m[:, :, 2]  # the robot turns about its z axis, the ground normal
+    V_m = u_m[0] * R_m[:, :, 0]
+    P_t = P_p + c_land * R_p[:, :, 2]
+    # the landing target moves with the platform as a rigid body (8b)
+    V_t = V_m + np.cross(omega_world, P_t - P_m)
+    return PlatformPrediction(P_p, R_p, P_t, V_t, omega_world)
+
+
+class CostTerms:
+    """The costs (10)-(12) and the constraint g_c as CasADi Functions of one stage's variables.
+
+    The same Functions build every NLP and evaluate the roll-out costs of K = 0 and K = 1, so a
+    candidate's cost means the same thing whichever way it was obtained. ``wv`` is the weight
+    vector of :func:`weight_vector`.
+    """
+
+    def __init__(self, model: ModelParams, mpc: MpcParams):
+        self.model = model
+        self.mpc = mpc
+        self.quad = QuadrotorModel.from_params(model)
+        self.camera = CameraModel(model.camera)
+        self.mu = model.input_bounds.mu
+        se = model.superellipsoid
+        x = ca.SX.sym("x", NX)
+        u = ca.SX.sym("u", NU)
+        v = ca.SX.sym("v", NU)
+        p = ca.SX.sym("p", NP_STAGE)
+        wv = ca.SX.sym("wv", NP_WEIGHTS)
+        w_a = ca.SX.sym("w_a")
+        w_v = ca.SX.sym("w_v")
+        K = ca.SX.sym("K")
+        P_p, R_p = p[0:3], ca.reshape(p[3:12], 3, 3)
+        P_t, V_t, omega_w = p[12:15], p[15:18], p[18:21]
+        Q_A, R_A = wv[0:12], wv[12:16]
+        W_L, Q_Lp, Q_Lv, Q_La, Q_Lr, Q_lam = (wv[16 + i] for i in range(6))
+        eps_cone, u_B, huber = wv[23], wv[24:28], wv[28]
+
+        self.f_z = ca.Function("f_z", [x, u], [self.quad.step(x, u)], ["x", "u"], ["x_next"])
+
+        lam = lambda_qp(x, P_p, R_p[:, 2], se, eps=mpc.solver.lambda_eps)
+        self.g_c = ca.Function("g_c", [x, p], [lam])
+        self._rollouts: dict[Any, ca.Function] = {}
+        # The superellipse (14) over the bounds in wv, as the paper writes it.
+        self.g_b = ca.Function("g_b", [v, wv], [g_b([v[i] for i in range(NU)], [u_B[i] for i in range(NU)], self.mu)])
+
+        # J_A (10a), per stage: x_A = [P_q - P_target, V_q, euler_q, omega_q]. The paper writes
+        # P_p; pulling the centre towards the platform surface pulls the hull into the plane.
+        x_A = ca.vertcat(x[0:3] - P_t, x[3:12])
+        du = v - u
+        # J_V (11), per stage: squared distance times the cone quantity of P_pc (11a)
+        P_pc = self.camera.point_in_camera(x, P_p)
+        J_V = ca.dot(P_pc, P_pc) * self.camera.cone_quantity(P_pc, eps=eps_cone)
+        self.stage_state = ca.Function("stage_state", [x, p, wv, w_a, w_v],
+                                       [w_a * ca.dot(x_A, Q_A * x_A) + w_v * J_V])
+        self.stage_input = ca.Function("stage_input", [u, v, wv, w_a], [w_a * ca.dot(du, R_A * du)])
+
+        # J_L (12) with the smooth alignment sum_i 2 (1 - cos gamma_i) and the clearance term
+        R_q = euler_to_R(x[6:9])
+        R_rel = R_q.T @ R_p
+        align = 2.0 * (3.0 - ca.trace(R_rel))
+        rate_err = x[9:12] - R_q.T @ omega_w
+        # pseudo-Huber: |e|^2 near the target, 2 huber |e| far from it, so that a target out of
+        # reach does not drown every other term (huber = 0: the paper's quadratic)
+        e2 = ca.sumsqr(x[0:3] - P_t)
+        h2 = huber**2
+        J_pos = ca.if_else(huber > 0, 2.0 * h2 * (ca.sqrt(1.0 + e2 / (h2 + 1e-12)) - 1.0), e2)
+        J_L = (W_L * K**2 + Q_Lp * J_pos + Q_Lv * ca.sumsqr(x[3:6] - V_t)
+               + Q_La * align + Q_Lr * ca.sumsqr(rate_err) + Q_lam * lam**2)
+        self.terminal = ca.Function("terminal", [x, p, wv, K], [J_L])
+
+    def weights_for(self, K: int, d_init: float) -> tuple[float, float]:
+        """w_a (10b) and w_v for horizon K at the current distance d_init."""
+        w = self.mpc.weights
+        w_a = (w.delta + (1.0 - w.delta) * (d_init / (w.d_aref + d_init)) ** 2) / (K + 1)
+        w_v = w.W_V * (d_init / (w.d_vref + d_init)) ** 2 / (K + 1)
+        return w_a, w_v
+
+    def weight_vector(self) -> np.ndarray:
+        return weight_vector(self.mpc.weights, self.model.input_bounds.u_B)
+
+    def rollout(self, x_q0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """x_q(0..len(U)) under the inputs U, by the discrete model (one CasADi call)."""
+        n = len(U)
+        if n not in self._rollouts:
+            self._rollouts[n] = self.f_z.mapaccum(n)
+        X = np.asarray(self._rollouts[n](x_q0, np.asarray(U).T)).T
+        return np.vstack([x_q0, X])
+
+    def g_c_map(self, X: np.ndarray, pred: PlatformPrediction, ks: Any) -> np.ndarray:
+        """g_c(x_q(k)) for the rows of X at the steps ks (one CasADi call)."""
+        ks = list(ks)
+        if not ks:
+            return np.zeros(0)
+        if ("g_c", len(ks)) not in self._rollouts:
+            self._rollouts["g_c", len(ks)] = self.g_c.map(len(ks))
+        P = pred.table[ks].T
+        return np.asarray(self._rollouts["g_c", len(ks)](X.T, P)).ravel()
+
+    def rollout_cost(self, K: int, x_q0: np.ndarray, u_q0: np.ndarray, pred: PlatformPrediction,
+                     d_init: float) -> tuple[float, np.ndarray]:
+        """J for K = 0 or 1, where no input is free: x_q(1) = f_q(x_q0, u_q0) is all there is."""
+        w_a, w_v = self.weights_for(K, d_init)
+        wv = self.weight_vector()
+        X = [np.asarray(x_q0, dtype=float)]
+        if K == 1:
+            X.append(np.asarray(self.f_z(x_q0, u_q0)).ravel())
+        J = sum(float(self.stage_state(X[k], pred.stage_params(k), wv, w_a, w_v)) for k in range(K + 1))
+        J += float(self.terminal(X[K], pred.stage_params(K), wv, K))
+        return J, np.array(X)
+
+
+@dataclass
+class InnerSolution:
+    """One inner solve: the trajectories, the cost, and whether it is usable."""
+
+    K: int
+    X: np.ndarray           # (K+1, 12) quadrotor states
+    U: np.ndarray           # (K, 4) u_q(0..K-1); U[0] is the fixed u_q(0)
+    cost: float
+    iterations: int
+    usable: bool
+    status: str
+    max_violation: float = 0.0
+
+
+class InnerSolver:
+    """The NLP (9) for one fixed K >= 2, built once at start-up."""
+
+    def __init__(self, terms: CostTerms, K: int, mpc: MpcParams, backend: str | None = None,
+                 jit: bool = False, build: bool = True):
+        if K < 2:
+            raise ValueError("K = 0 and K = 1 have no free input; evaluate them by roll-out")
+        self.K = K
+        self.terms = terms
+        self.settings = mpc.solver
+        backend = backend or mpc.solver.backend
+        self.backend = backend
+        superellipse = mpc.constraints.input_constraint == "superellipse"
+        problems = solver_compatibility(backend, mpc.constraints.input_constraint)
+        if problems:
+            raise ParameterError("; ".join(problems))
+
+        p = ca.SX.sym("p", NP_HEAD + (K + 1) * NP_STAGE)
+        x_q0, u_q0 = p[0:NX], p[NX:NX + NU]
+        w_a, w_v = p[NX + NU], p[NX + NU + 1]
+        wv = p[NX + NU + 2:NP_HEAD]
+        rho, u_B = wv[22], wv[24:28]
+        stage_p = [p[NP_HEAD + k * NP_STAGE: NP_HEAD + (k + 1) * NP_STAGE] for k in range(K + 1)]
+
+        z = [ca.SX.sym(f"z{k}", NZ) for k in range(K + 1)]
+        c = [ca.SX.sym(f"c{k}", NU + (1 if k >= 2 else 0)) for k in range(K)]
+        s_K = ca.SX.sym("s_K")
+
+        w_vars, g, lbg, ubg, equality = [], [], [], [], []
+        J = 0
+
+        def add(expr: Any, lo: Any, hi: Any, eq: bool) -> None:
+            n = expr.shape[0]
+            g.append(expr)
+            lbg.extend(np.broadcast_to(lo, (n,)).tolist())
+            ubg.extend(np.broadcast_to(hi, (n,)).tolist())
+            equality.extend([eq] * n)
+
+        cons = mpc.constraints
+
+        def path(k: int, x: Any, slack: Any) -> None:
+            if k >= 2:  # g_c(x_q(k)) <= -funnel(k) + s_k, s_k >= 0
+                funnel = min(cons.clearance_margin_m, cons.approach_speed_mps * (K - k) * terms.model.dt)
+                add(terms.g_c(x, stage_p[k]) - slack, -ca.inf, -funnel, False)
+                add(slack, 0.0, ca.inf, False)
+
+        for k in range(K):
+            x_k, u_k = z[k][0:NX], z[k][NX:NZ]
+            v_k = c[k][0:NU]
+            w_vars += [z[k], c[k]]
+            add(z[k + 1] - ca.vertcat(terms.f_z(x_k, u_k), v_k), 0.0, 0.0, True)
+            if k == 0:
+                add(z[0] - ca.vertcat(x_q0, u_q0), 0.0, 0.0, True)
+            if superellipse:
+                add(terms.g_b(v_k, wv), -ca.inf, 0.0, False)
+            else:  # the box (3), scaled so the bounds can be parameters
+                add(v_k / u_B, -1.0, 1.0, False)
+            slack = c[k][NU] if k >= 2 else None
+            path(k, x_k, slack)
+            J += terms.stage_state(x_k, stage_p[k], wv, w_a, w_v) + terms.stage_input(u_k, v_k, wv, w_a)
+            if slack is not None:
+                J += rho * slack
+        w_vars += [z[K], s_K]
+        path(K, z[K][0:NX], s_K)
+        J += (terms.stage_state(z[K][0:NX], stage_p[K], wv, w_a, w_v) + rho * s_K
+              + terms.terminal(z[K][0:NX], stage_p[K], wv, K))
+
+        nlp = {"x": ca.vertcat(*w_vars), "f": J, "g": ca.vertcat(*g), "p": p}
+        self.nw = nlp["x"].shape[0]
+        self.lbg = np.array(lbg)
+        self.ubg = np.array(ubg)
+        # offsets of each stage's variables in the flat vector
+        sizes = []
+        for k in range(K):
+            sizes += [NZ, c[k].shape[0]]
+        sizes += [NZ, 1]
+        self._offsets = np.concatenate([[0], np.cumsum(sizes)])
+        self._nlp, self._equality, self._jit = nlp, equality, jit
+        self.compiled_now = False
+        if build:
+            self.solver = self._make_solver()
+
+    def _options(self) -> dict[str, Any]:
+        st, backend = self.settings, self.backend
+        opts: dict[str, Any] = {"expand": True, "print_time": False}
+        if backend == "fatrop":
+            opts.update(structure_detection="auto", equality=self._equality,
+                        fatrop={"print_level": 0, "max_iter": st.max_iter, "tol": st.tol,
+                                "mu_init": st.mu_init})
+        else:
+            opts.update(ipopt={"print_level": 0, "max_iter": st.max_iter, "tol": st.tol,
+                               "sb": "yes", "mu_init": st.mu_init})
+        return opts
+
+    @property
+    def name(self) -> str:
+        return f"uav_landing_K{self.K}"
+
+    def cache_path(self) -> Path:
+        """Where this solver's compiled build is cached."""
+        return cache_path(self.name, self.backend, self._nlp, self._options())
+
+    def _make_solver(self) -> ca.Function:
+        if self._jit:
+            solver, self.compiled_now = cached_nlpsol(self.name, self.backend, self._nlp, self._options())
+            return solver
+        return ca.nlpsol(self.name, self.backend, self._nlp, self._options())
+
+    # -- flat vector <-> trajectories ------------------------------------------------------
+    def _slices(self, k: int) -> tuple[slice, slice]:
+        o = self._offsets
+        return slice(o[2 * k], o[2 * k + 1]), slice(o[2 * k + 1], o[2 * k + 2])
+
+    def pack(self, Z: np.ndarray, V: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """Flat initial guess from Z (K+1, 16), V (K, 4) and slacks S (K+1,)."""
+        w = np.zeros(self.nw)
+        for k in range(self.K + 1):
+            sz, sc = self._slices(k)
+            w[sz] = Z[k]
+            if k < self.K:
+                w[sc] = np.concatenate([V[k], [S[k]] if k >= 2 else []])
+            else:
+                w[sc] = S[k]
+        return w
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Z = np.array([w[self._slices(k)[0]] for k in range(self.K + 1)])
+        return Z, np.array([w[self._slices(k)[1]][0:NU] for k in range(self.K)])
+
+    def solve(self, x_q0: np.ndarray, u_q0: np.ndarray, pred: PlatformPrediction, d_init: float,
+              V_guess: np.ndarray, max_iter: int | None = None) -> InnerSolution:
+        """Solve from a guess of the free inputs V_guess = u_q(1..K) (K, 4); states are rolled out.
+
+        ``max_iter`` above the solver's own cap (the cold solve) restarts the solver from its
+        last iterate until converged or that many iterations are spent, so no second solver
+        (and no second compiled binary) is needed.
+        """
+        terms, K = self.terms, self.K
+        w_a, w_v = terms.weights_for(K, d_init)
+        p = np.concatenate([x_q0, u_q0, [w_a, w_v], terms.weight_vector(), pred.table[:K + 1].ravel()])
+        U = np.vstack([u_q0, V_guess])  # u_q(0..K)
+        X = terms.rollout(x_q0, U[:K])
+        Z = np.hstack([X, U[:K + 1]])
+        S = np.zeros(K + 1)
+        S[2:] = np.maximum(0.0, terms.g_c_map(X[2:], pred, range(2, K + 1)))
+        w0 = self.pack(Z, V_guess, S)
+        budget = max_iter or self.settings.max_iter
+        iterations, res, stats = 0, None, {}
+        while iterations < budget:
+            try:
+                res = self.solver(x0=w0, p=p, lbg=self.lbg, ubg=self.ubg)
+            except RuntimeError as exc:  # evaluation errors inside the solver
+                return InnerSolution(K, X, U[:K], np.inf, iterations, False, f"error: {exc}")
+            stats = self.solver.stats()
+            iterations += max(int(stats.get("iter_count", 0)), 1)
+            w0 = np.asarray(res["x"]).ravel()
+            if stats.get("success", False) or not np.all(np.isfinite(w0)):
+                break
+        g = np.asarray(res["g"]).ravel()
+        cost = float(res["f"])
+        violation = float(np.max(np.concatenate([[0.0], g - self.ubg, self.lbg - g])))
+        Zs, _ = self.unpack(w0)
+        finite = bool(np.all(np.isfinite(w0)) and np.isfinite(cost))
+        converged = bool(stats.get("success", False))
+        usable = finite and (converged or violation <= self.settings.feasibility_tol)
+        status = "converged" if converged else (
+            f"iteration cap, violation {violation:.1e}" if usable else
+            f"failed ({stats.get('return_status', '?')}, violation {violation:.1e})")
+        return InnerSolution(K, Zs[:, 0:NX], Zs[:K, NX:], cost, iterations, usable, status, violation)
+
+
+def compile_solver(model: ModelParams, mpc: MpcParams, K: int, backend: str) -> str:
+    """Build and cache the compiled solver for one K (run in a worker process)."""
+    solver = InnerSolver(CostTerms(model, mpc), K, mpc, backend, jit=True)
+    return str(solver.cache_path())
