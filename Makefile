@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv test clean-venv
+.PHONY: venv test demo clean-venv
 
 venv: $(STAMP)
 
@@ -14,6 +14,9 @@ $(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade-strategy only-if-needed -r requirements.txt -c constraints.txt
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	@# setup.cfg puts executables in lib/uav_landing, where `ros2 run` looks; link them
+	@# into the venv's bin/ too, so that they are on PATH once the venv is active.
+	@for exe in $(VENV)/lib/uav_landing/*; do ln -sf "../lib/uav_landing/$${exe##*/}" $(VENV)/bin/; done
 	@touch $(STAMP)
 
 test: $(STAMP)
@@ -21,3 +24,11 @@ test: $(STAMP)
 
 clean-venv:
 	rm -rf $(VENV)
+
+# The main job: the paper's landing (Section IV) in closed-loop simulation, with its summary,
+# metrics (JSON) and figure (PNG) under runs/demo/.
+demo: $(STAMP)
+	@mkdir -p runs/demo
+	$(VENV)/bin/uav-landing-sim --scenario config/scenarios/paper.yaml \
+	  --json runs/demo/paper.json --plot runs/demo/paper.png
+	@echo "report: runs/demo/paper.json and runs/demo/paper.png"

@@ -8,7 +8,10 @@ PACKAGE = "uav_landing"
 
 # One console script per executable; ros2 run finds them in lib/uav_landing (setup.cfg).
 # Nodes are added by the issue that builds them, never as stubs.
-CONSOLE_SCRIPTS: list[str] = []
+CONSOLE_SCRIPTS: list[str] = [
+    "uav-landing-sim = uav_landing.sim.cli:main",
+    "uav-landing-bench = uav_landing.bench:main",
+]
 
 setup(
     name=PACKAGE,
@@ -18,6 +21,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
+        (f"share/{PACKAGE}/config/scenarios", sorted(glob("config/scenarios/*.yaml"))),
     ],
     install_requires=["setuptools"],
     extras_require={"test": ["pytest"]},

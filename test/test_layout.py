@@ -39,8 +39,9 @@ def test_colcon_build_installs_the_ros2_run_layout(tmp_path):
 
     share = prefix / "share" / "uav_landing"
     assert (share / "package.xml").read_text() == (REPO / "package.xml").read_text()
-    shipped = sorted(p.name for p in CONFIG.glob("*.yaml"))
-    assert shipped and sorted(p.name for p in (share / "config").glob("*.yaml")) == shipped
+    for sub in ("", "scenarios"):
+        shipped = sorted(p.name for p in (CONFIG / sub).glob("*.yaml"))
+        assert shipped and sorted(p.name for p in (share / "config" / sub).glob("*.yaml")) == shipped
 
 
 def test_package_xml_is_format_3_ament_python_with_real_dependencies():
