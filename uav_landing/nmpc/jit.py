@@ -16,6 +16,7 @@ import json
 import os
 import platform
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -68,21 +69,40 @@ def cached_nlpsol(name: str, plugin: str, nlp: dict[str, Any], opts: dict[str, A
     path = cache_path(name, plugin, nlp, opts, directory)
     directory = path.parent
     if path.is_file():
+        _remove_stale(directory / "lib")
         try:
             return ca.Function.load(str(path)), False
         except RuntimeError:
             path.unlink(missing_ok=True)  # truncated or foreign: rebuild it
     directory.mkdir(parents=True, exist_ok=True)
-    # The generated C (written to the working directory) and the compiler's output go to a
-    # directory of their own. The freshly compiled solver is saved (binary embedded), dropped,
-    # and loaded back from the file, so what runs is exactly what later starts will load, and
-    # nothing is left behind.
+    # CasADi unpacks an embedded binary into the compiler's directory each time a solver is
+    # loaded (and removes it when the solver is destroyed): keep those files in lib/ here, not
+    # in the user's working directory, and clear out what crashed processes left behind.
+    lib = directory / "lib"
+    lib.mkdir(exist_ok=True)
+    _remove_stale(lib)
+    # The generated C is written to the working directory: compile in a scratch directory.
     with tempfile.TemporaryDirectory(dir=directory) as build_dir, contextlib.chdir(build_dir):
         jit_opts = dict(opts, jit=True, compiler="shell", jit_serialize="embed",
-                        jit_options={"flags": list(JIT_FLAGS), "verbose": False, "directory": build_dir})
+                        jit_options={"flags": list(JIT_FLAGS), "verbose": False, "directory": str(lib)})
         solver = ca.nlpsol(name, plugin, nlp, jit_opts)
         tmp = Path(build_dir) / "solver.casadi"
         solver.save(str(tmp))
         del solver
         os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
+    # what runs is exactly what later starts will load
     return ca.Function.load(str(path)), True
+
+
+def _remove_stale(lib: Path, age_s: float = 3600.0) -> None:
+    """Unpacked binaries older than an hour: left by processes that did not exit cleanly.
+
+    A running process keeps its mapping of an unlinked shared library, so this is safe.
+    """
+    now = time.time()
+    for f in lib.glob("tmp_casadi_compiler_shell*"):
+        try:
+            if now - f.stat().st_mtime > age_s:
+                f.unlink()
+        except OSError:
+            pass
