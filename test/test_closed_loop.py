@@ -71,6 +71,7 @@ def test_timing_follows_the_controller_interface(model_params, sim_params):
     for k, (x_q, x_m, u_m) in enumerate(ctrl.calls):
         np.testing.assert_array_equal(x_q, r.steps.x_q[40 * k])
         np.testing.assert_array_equal(x_m, r.steps.x_m[40 * k])
+        np.testing.assert_array_equal(u_m, [0.0, 0.0])  # the robot stands still in this scenario
     # during [t_k, t_k+1) the plant flies the command returned at k - 1 (the trim at k = 0)
     u = r.steps.u_applied  # row i: the command of the step that ended at i / 500 s
     np.testing.assert_array_equal(u[1:41], np.tile(u_trim, (40, 1)))

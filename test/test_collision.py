@@ -49,7 +49,7 @@ def random_case(rng, nu, radii, depth):
 
 @pytest.mark.parametrize("nu", [1, 2, 3, 4])
 def test_lambda_qp_agrees_with_brute_force(rng, nu):
-    for trial in range(12):
+    for _ in range(12):
         radii = tuple(rng.uniform(0.05, 0.6, 3))
         pts = surface_points(*radii, nu)
         depth = rng.choice([-1, 1]) * rng.choice([0.002, 0.01, 0.1, 0.5])
