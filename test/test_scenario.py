@@ -9,7 +9,8 @@ import yaml
 
 from uav_landing.models import CameraModel
 from uav_landing.params import load_sim_params
-from uav_landing.sim.plant import Plant, marker_corners
+from uav_landing.models.mobile_robot import marker_corners
+from uav_landing.sim.plant import Plant
 from uav_landing.sim.scenario import ScenarioError, load_scenario, parse_scenario, scenarios_dir
 
 from conftest import CONFIG

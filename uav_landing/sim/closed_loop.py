@@ -19,7 +19,8 @@ from uav_landing.control import LandingController
 from uav_landing.geometry import R_to_euler, euler_to_R, rotation_angle
 from uav_landing.models import CameraModel, PlatformGeometry
 from uav_landing.params import ModelParams, SimParams
-from uav_landing.sim.plant import Outcome, Plant, marker_corners
+from uav_landing.models.mobile_robot import marker_corners
+from uav_landing.sim.plant import Outcome, Plant
 from uav_landing.sim.scenario import Scenario
 
 

@@ -69,17 +69,6 @@ def contact_point(x_q: np.ndarray, n: np.ndarray, se: SuperellipsoidParams) -> n
     return x_q[0:3] - R_q @ y
 
 
-def marker_corners(P_p: np.ndarray, R_p: np.ndarray, size_m: float) -> np.ndarray:
-    """The marker's corners in the world, OpenCV order (top-left, top-right, bottom-right, bottom-left).
-
-    The marker lies in the platform plane at its centre, top edge towards the platform's front
-    (DESIGN.md section 8): the marker's x (image right) is -y_p, its y (image top) is +x_p.
-    """
-    s = size_m / 2.0
-    local = np.array([[s, s, 0.0], [s, -s, 0.0], [-s, -s, 0.0], [-s, s, 0.0]])
-    return P_p + local @ R_p.T
-
-
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return math.degrees(math.acos(float(np.clip(np.dot(a, b), -1.0, 1.0))))
 
