@@ -1,0 +1,314 @@
+"""The platform's marker in the front camera's image: detection, pose of C_p, covariance.
+
+Detection is ``cv2.aruco.ArucoDetector`` with ``CORNER_REFINE_SUBPIX`` (DESIGN.md section 2:
+without it a 0.3 m marker at 2 m showed a 17 mm depth bias). The pose comes from
+``cv2.solvePnP``'s ``SOLVEPNP_IPPE_SQUARE``, which needs the object points in OpenCV's marker
+frame (x to the marker image's right, y to its top, z out of it) in the order ArUco returns the
+corners: top-left, top-right, bottom-right, bottom-left, i.e. (-s/2, s/2), (s/2, s/2),
+(s/2, -s/2), (-s/2, -s/2). Both the order and that frame are checked against the renderer by
+the tests. IPPE's closed form is then polished by Levenberg-Marquardt on the reprojection error,
+so the pose is the least-squares one that the covariance below describes.
+
+The pose returned is that of the platform frame C_p (DESIGN.md section 8), not OpenCV's marker
+frame: the marker frame is C_p yawed by -90 deg about z, taken here from
+:func:`uav_landing.models.mobile_robot.marker_corners`, the same definition the simulator draws with.
+
+Covariance model: each corner coordinate carries independent Gaussian noise of sigma px, so the
+pose's covariance is sigma^2 (J^T J)^-1 (Gauss-Newton at the least-squares optimum), with J the
+8 x 6 Jacobian of the four projected corners from ``cv2.projectPoints``. sigma^2 is the
+residual's unbiased estimate, SSR / (8 - 6), floored at ``DetectorSettings.corner_sigma_min_px``:
+four corners leave only two degrees of freedom, so a lucky near-zero residual must not claim a
+near-exact pose, and most of the corner error is a bias that the residual cannot see
+(cornerSubPix pulls blurred corners 0.1-0.2 px into the square, and a square that looks smaller,
+i.e. farther, fits perfectly). The floor's default, 0.15 px, is that bias's size, so the
+covariance stands for the whole error, not just its noise. The result is over [position;
+rotation], both in the optical frame: the position of C_p's origin, and the small rotation
+vector delta with R_true = exp([delta]x) R (ROS PoseWithCovariance's order: x, y, z, rotation
+about x, y, z of the header frame); ``MarkerObservation.covariance_local`` gives it with the
+rotation in C_p's axes instead.
+
+Measured on rendered markers (test/test_marker.py): without the floor and under heavy noise,
+the predicted sigmas match the scatter over noisy frames within a factor 0.5-1.4; with the
+default floor at nominal noise, the RMS of the whole error (bias and scatter) is 0.06-2.1
+predicted sigmas per component, 1.3-2.1 along the line of sight. Not covered: IPPE's two-fold
+ambiguity (the mirror pose about the line of sight; the better of the two is kept, see
+``MarkerObservation.ambiguity``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from uav_landing.geometry import skew
+from uav_landing.params import CameraParams, MarkerParams, spec
+from uav_landing.models.mobile_robot import marker_corners
+
+ENCODINGS = {"bgr8": 3, "rgb8": 3, "mono8": 1}
+"""sensor_msgs/Image encodings that :func:`image_from_buffer` accepts, with their channels."""
+
+
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
+    """The predefined OpenCV dictionary named as MarkerParams.dictionary (e.g. DICT_4X4_50)."""
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
+def check_marker_id(marker: MarkerParams) -> cv2.aruco.Dictionary:
+    """The marker's dictionary; ValueError if its id is not in it."""
+    dictionary = aruco_dictionary(marker.dictionary)
+    n_ids = dictionary.bytesList.shape[0]
+    if not 0 <= marker.id < n_ids:
+        raise ValueError(f"marker id {marker.id} is not in {marker.dictionary} (ids 0..{n_ids - 1})")
+    return dictionary
+
+
+def _marker_frame_in_platform() -> np.ndarray:
+    """R_pm: OpenCV's marker frame in C_p, read off marker_corners (x: top-left -> top-right,
+    y: bottom-left -> top-left, z = x cross y)."""
+    TL, TR, _, BL = marker_corners(np.zeros(3), np.eye(3), 2.0)
+    x, y = (TR - TL) / 2.0, (TL - BL) / 2.0
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
+R_PM = _marker_frame_in_platform()
+"""Rotation from OpenCV's marker frame to C_p: Rz(-90 deg) by DESIGN.md section 8."""
+
+
+def ippe_square_points(size_m: float) -> np.ndarray:
+    """The marker's corners in OpenCV's marker frame, ArUco's order, as IPPE_SQUARE requires."""
+    return marker_corners(np.zeros(3), np.eye(3), size_m) @ R_PM  # rows: R_pm^T p
+
+
+def so3_left_jacobian(r: np.ndarray) -> np.ndarray:
+    """J_l(r): exp([r + dr]x) = exp([J_l(r) dr]x) exp([r]x) to first order."""
+    theta = float(np.linalg.norm(r))
+    S = skew(r)
+    if theta < 1e-6:
+        return np.eye(3) + 0.5 * S + (S @ S) / 6.0
+    return (np.eye(3) + (1.0 - math.cos(theta)) / theta**2 * S
+            + (theta - math.sin(theta)) / theta**3 * (S @ S))
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """How a detection becomes an observation.
+
+    The refinement window and the grouping rate were chosen on rendered AR.Drone images
+    (comments in :class:`MarkerDetector`); the sigma floor is the corner refinement's bias
+    measured there (module docstring). The real camera's compressed video may need more.
+    """
+
+    corner_sigma_min_px: float = spec("px", 0.0, 10.0, "floor of the corner error sigma in the pose covariance (the corner refinement's unseen bias)", default=0.15)
+    border_margin_px: float = spec("px", 0.0, 100.0, "a marker with a corner this close to the image edge is ignored (its refinement window is cut)", default=4.0)
+    refine_window_px: int = spec("px", 1, 50, "largest half-size of the corner refinement window (cornerRefinementWinSize)", default=7)
+    refine_window_modules: float = spec("-", 0.05, 2.0, "half-size of the refinement window in marker cells, capped by refine_window_px", default=0.5)
+    min_marker_distance_rate: float = spec("-", 0.0, 1.0, "ArUco groups candidates whose corners are closer than this times the perimeter (minMarkerDistanceRate)", default=0.05)
+    max_reprojection_error_px: float = spec("px", 0.01, 100.0, "a pose whose RMS corner residual exceeds this is dropped (not a flat square: occluded or misdetected)", default=1.5)
+
+
+@dataclass(frozen=True)
+class MarkerObservation:
+    """The platform frame C_p seen by the camera, everything in the optical frame."""
+
+    position: np.ndarray
+    """(3,) P_pc: C_p's origin (the platform centre) [m]."""
+    rotation: np.ndarray
+    """(3, 3) R_cp: C_p's axes as columns (column 2 is the platform normal)."""
+    corners_px: np.ndarray
+    """(4, 2) the refined corners, ArUco order (top-left, top-right, bottom-right, bottom-left)."""
+    reprojection_error_px: float
+    """RMS over the four corners of the pixel distance between detected and reprojected corner."""
+    covariance: np.ndarray
+    """(6, 6) of [position, rotation vector (left perturbation)], m^2 / m rad / rad^2."""
+    ambiguity: float = field(default=math.inf)
+    """IPPE's second solution's RMS error over the chosen one's (near 1: the mirror pose fits as well)."""
+
+    def covariance_local(self) -> np.ndarray:
+        """The covariance with the rotation as a right perturbation, R_true = R exp([delta]x),
+        delta in C_p's axes: the convention of a log(R_ref^T R_cp) residual. Position unchanged."""
+        T = np.eye(6)
+        T[3:, 3:] = self.rotation.T  # delta_p = R_cp^T delta_c
+        return T @ self.covariance @ T.T
+
+
+def _reason_not_image(image: Any, size: tuple[int, int] | None) -> str | None:
+    if not isinstance(image, np.ndarray):
+        return f"expected a numpy array, got {type(image).__name__}"
+    if image.dtype != np.uint8:
+        return f"expected uint8 pixels (bgr8), got {image.dtype}"
+    if image.ndim != 3 or image.shape[2] != 3:
+        return f"expected an H x W x 3 bgr8 image, got shape {image.shape}"
+    if image.size == 0:
+        return f"empty image, shape {image.shape}"
+    if size is not None and (image.shape[1], image.shape[0]) != size:
+        return (f"expected a {size[0]} x {size[1]} image (the camera's calibration), "
+                f"got {image.shape[1]} x {image.shape[0]}")
+    return None
+
+
+class MarkerDetector:
+    """Finds the configured marker and returns the pose of C_p in the optical frame.
+
+    ``K`` is the 3 x 3 camera matrix and ``dist`` OpenCV's distortion coefficients (zeros by
+    default, as the simulated camera); ``image_size`` (width, height), if given, is what every
+    image must measure. Not thread-safe: ``last_rejection`` and ``last_miss`` describe the
+    latest call.
+    """
+
+    def __init__(self, marker: MarkerParams, K: np.ndarray, dist: np.ndarray | None = None,
+                 image_size: tuple[int, int] | None = None,
+                 settings: DetectorSettings | None = None):
+        self.marker = marker
+        self.K = np.array(K, dtype=float).reshape(3, 3)
+        self.dist = np.zeros(5) if dist is None else np.array(dist, dtype=float).ravel()
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        self.settings = settings or DetectorSettings()
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        # A wider window than OpenCV's (5 px, 0.3 cell) sees more of the straight edges and less
+        # of the blurred, rounded corner, which pulls cornerSubPix into the black square: on
+        # rendered markers at 2 m with nominal noise and blur, median error 7.7 -> 5.4 mm.
+        params.cornerRefinementWinSize = self.settings.refine_window_px
+        params.relativeCornerRefinmentWinSize = self.settings.refine_window_modules
+        # OpenCV's default (0.125) groups the marker with the edge of its white quiet zone when
+        # that is 2 cells wide or less, and under noise and blur the group's pick is sometimes
+        # the white square, which decodes to nothing: a frontal marker at 2 m was found in 16 of
+        # 30 noisy frames, 30 of 30 at 0.05 (OpenCV's default before 4.7).
+        params.minMarkerDistanceRate = self.settings.min_marker_distance_rate
+        self._aruco = cv2.aruco.ArucoDetector(check_marker_id(marker), params)
+        self.object_points = ippe_square_points(marker.size_m)
+        self.last_rejection: str | None = None
+        """Why the latest image was refused as malformed (None if it was a valid image)."""
+        self.last_miss: str | None = None
+        """Why a valid latest image gave no observation (None if it gave one)."""
+
+    @classmethod
+    def from_camera(cls, marker: MarkerParams, camera: CameraParams,
+                    settings: DetectorSettings | None = None) -> "MarkerDetector":
+        """From the camera parameters: their K, no distortion, their image size."""
+        K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        return cls(marker, K, None, (camera.width, camera.height), settings)
+
+    def check_image(self, image: Any) -> str | None:
+        """Why ``image`` cannot be used (not H x W x 3 uint8, empty, other size), or None if it can."""
+        return _reason_not_image(image, self.image_size)
+
+    def detect(self, image: Any) -> MarkerObservation | None:
+        """The observation of the configured marker in a bgr8 image, or None (see last_rejection / last_miss)."""
+        self.last_rejection = self.check_image(image)
+        self.last_miss = None
+        if self.last_rejection is not None:
+            return None
+        try:
+            grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
+            corners, ids, _ = self._aruco.detectMarkers(grey)
+        except cv2.error as exc:  # check_image should have caught it; never let an image raise
+            self.last_rejection = f"OpenCV refused the image: {exc}"
+            return None
+        found = [] if ids is None else [i for i, v in enumerate(ids.ravel()) if v == self.marker.id]
+        if not found:
+            seen = [] if ids is None else sorted(int(v) for v in ids.ravel())
+            self.last_miss = f"marker {self.marker.id} not found" + (f" (saw ids {seen})" if seen else "")
+            return None
+        if len(found) > 1:
+            # Two copies of the platform's id (a reflection, a second print): either could be
+            # wrong, and the estimator cannot tell which.
+            self.last_miss = f"marker {self.marker.id} seen {len(found)} times"
+            return None
+        c = corners[found[0]].reshape(4, 2).astype(float)
+        h, w = grey.shape
+        m = self.settings.border_margin_px
+        if (c.min() < m or c[:, 0].max() > w - 1 - m or c[:, 1].max() > h - 1 - m):
+            self.last_miss = f"marker {self.marker.id} touches the image border"
+            return None
+        return self._pose(c)
+
+    def _pose(self, c: np.ndarray) -> MarkerObservation | None:
+        obj = self.object_points
+        ok, rvecs, tvecs, errors = cv2.solvePnPGeneric(obj, c, self.K, self.dist,
+                                                       flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not ok or len(rvecs) == 0:
+            self.last_miss = "IPPE found no pose"
+            return None
+        errors = np.asarray(errors, dtype=float).ravel()
+        best = int(np.argmin(errors))
+        ambiguity = (float(errors[1 - best] / max(errors[best], 1e-12)) if len(errors) == 2 else math.inf)
+        rvec, tvec = cv2.solvePnPRefineLM(obj, c, self.K, self.dist, rvecs[best].copy(), tvecs[best].copy())
+        projected, jac = cv2.projectPoints(obj, rvec, tvec, self.K, self.dist)
+        residual = c - projected.reshape(4, 2)
+        ssr = float(np.sum(residual**2))
+        rms = math.sqrt(ssr / 4.0)
+        if not math.isfinite(rms) or rms > self.settings.max_reprojection_error_px:
+            self.last_miss = (f"marker {self.marker.id}: reprojection error {rms:.2f} px exceeds "
+                              f"{self.settings.max_reprojection_error_px} px")
+            return None
+        r = rvec.ravel()
+        t = tvec.ravel()
+        R_cm, _ = cv2.Rodrigues(r)
+        # Columns of J over [rotation vector delta, translation]: d(rvec) = J_l^-1 d(delta).
+        J = np.hstack([jac[:, 0:3] @ np.linalg.inv(so3_left_jacobian(r)), jac[:, 3:6]])
+        sigma2 = max(self.settings.corner_sigma_min_px**2, ssr / (2 * 4 - 6))
+        try:
+            cov_rt = sigma2 * np.linalg.inv(J.T @ J)
+        except np.linalg.LinAlgError:
+            self.last_miss = f"marker {self.marker.id}: degenerate pose Jacobian"
+            return None
+        order = [3, 4, 5, 0, 1, 2]  # -> [position, rotation]
+        cov = cov_rt[np.ix_(order, order)]
+        return MarkerObservation(
+            position=t,  # C_p's origin is the marker's centre
+            rotation=R_cm @ R_PM.T,  # the left perturbation is unchanged by the constant R_PM
+            corners_px=c,
+            reprojection_error_px=rms,
+            covariance=0.5 * (cov + cov.T),
+            ambiguity=ambiguity,
+        )
+
+
+def image_from_buffer(data: Any, width: int, height: int, encoding: str,
+                      step: int) -> tuple[np.ndarray | None, str | None]:
+    """A sensor_msgs/Image's fields as an (H x W x 3 bgr8 image, None), or (None, reason).
+
+    ``data`` is any byte buffer (bytes, bytearray, memoryview, array.array('B'), uint8 numpy);
+    rows are ``step`` bytes apart and the buffer must hold exactly ``step * height`` bytes.
+    rgb8 is reordered and mono8 replicated to bgr8. The image is a copy: the message's buffer
+    may be reused.
+    """
+    if not isinstance(encoding, str) or encoding not in ENCODINGS:
+        return None, f"unsupported encoding {encoding!r} (supported: {', '.join(ENCODINGS)})"
+    for name, v in (("width", width), ("height", height), ("step", step)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+            return None, f"{name} must be a positive integer, got {v!r}"
+    channels = ENCODINGS[encoding]
+    if step < width * channels:
+        return None, f"step {step} is shorter than a row of {width} x {channels} bytes ({encoding})"
+    try:
+        view = memoryview(data)
+    except TypeError:
+        return None, f"data must be a byte buffer, got {type(data).__name__}"
+    if view.itemsize != 1:
+        return None, f"data must hold bytes, got items of {view.itemsize} bytes ({view.format})"
+    if view.nbytes != step * height:
+        kind = "truncated" if view.nbytes < step * height else "oversized"
+        return None, f"{kind} buffer: {view.nbytes} bytes, expected step x height = {step * height}"
+    try:
+        flat = np.frombuffer(view, np.uint8)
+    except (BufferError, TypeError, ValueError) as exc:  # e.g. a non-contiguous view
+        return None, f"data is not a contiguous byte buffer: {exc}"
+    rows = flat.reshape(height, step)
+    pixels = rows[:, :width * channels].reshape(height, width, channels)
+    if encoding == "bgr8":
+        return pixels.copy(), None
+    if encoding == "rgb8":
+        return np.ascontiguousarray(pixels[:, :, ::-1]), None
+    return np.repeat(pixels, 3, axis=2), None
+
+
+__all__ = [
+    "DetectorSettings", "ENCODINGS", "MarkerDetector", "MarkerObservation", "R_PM", "aruco_dictionary",
+    "check_marker_id", "image_from_buffer", "ippe_square_points", "so3_left_jacobian",
+]
