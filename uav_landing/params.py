@@ -244,6 +244,64 @@ class SimParams:
     touchdown: TouchdownLimits = spec("-", desc="touchdown judging")
 
 
+@dataclass(frozen=True)
+class SensorParams:
+    """The simulated quadrotor's sensors (DESIGN.md section 8): rates and the ``nominal`` noise level."""
+
+    imu_rate_hz: float = spec("Hz", 50.0, 1000.0, "rate of /ardrone/imu (orientation, body rates, specific force)")
+    altitude_rate_hz: float = spec("Hz", 1.0, 200.0, "rate of /ardrone/altitude")
+    velocity_rate_hz: float = spec("Hz", 1.0, 200.0, "rate of /ardrone/velocity (optical flow)")
+    attitude_std_rad: tuple[float, ...] = spec("rad", 0.0, 0.5, "white noise on the reported roll, pitch, yaw", length=3)
+    gyro_std_radps: float = spec("rad/s", 0.0, 1.0, "white noise of one gyro sample")
+    gyro_bias_walk: float = spec("rad/s/sqrt(s)", 0.0, 0.1, "random walk of the gyro bias (zero at start: flat trim)")
+    accel_std_mps2: float = spec("m/s^2", 0.0, 10.0, "white noise of one accelerometer sample")
+    accel_bias_walk: float = spec("m/s^2/sqrt(s)", 0.0, 1.0, "random walk of the accelerometer bias (zero at start)")
+    altitude_std_m: float = spec("m", 0.0, 1.0, "white noise of the vertical range")
+    velocity_std_mps: tuple[float, ...] = spec("m/s", 0.0, 2.0, "white noise of the body-frame velocity, x y z", length=3)
+
+
+@dataclass(frozen=True)
+class SigmaPointParams:
+    """Van der Merwe's scaled sigma points (filterpy ``MerweScaledSigmaPoints``)."""
+
+    alpha: float = spec("-", 1e-4, 1.0, "spread of the sigma points about the mean")
+    beta: float = spec("-", 0.0, 10.0, "prior knowledge of the distribution (2 is optimal for a Gaussian)")
+    kappa: float = spec("-", -20.0, 20.0, "secondary scaling")
+
+
+@dataclass(frozen=True)
+class QuadEstimatorParams:
+    """UKF 1: the quadrotor's 12 states from IMU, altitude and optical-flow velocity."""
+
+    sigma_points: SigmaPointParams = spec("-", desc="sigma point scaling")
+    late_tolerance_s: float = spec("s", 0.0, 1.0, "a measurement at most this much older than the filter is fused as if taken now; older ones are dropped")
+    max_step_s: float = spec("s", 1e-4, 0.1, "longest integration step of the prediction (longer gaps are split)")
+    process_noise_position: tuple[float, ...] = spec("m/sqrt(s)", 0.0, 10.0, "white-noise density on P_q, x y z", length=3)
+    process_noise_velocity: tuple[float, ...] = spec("m/s/sqrt(s)", 0.0, 10.0, "white-noise density on V_q, x y z", length=3)
+    process_noise_attitude: tuple[float, ...] = spec("rad/sqrt(s)", 0.0, 10.0, "white-noise density on phi, theta, psi", length=3)
+    process_noise_rate: tuple[float, ...] = spec("rad/s/sqrt(s)", 0.0, 100.0, "white-noise density on p, q, r", length=3)
+    attitude_std_rad: tuple[float, ...] = spec("rad", 1e-5, 1.0, "std of the IMU's roll, pitch, yaw", length=3)
+    rate_std_radps: float = spec("rad/s", 1e-6, 1.0, "std of a gyro sample, bias included")
+    altitude_std_m: float = spec("m", 1e-4, 1.0, "std of the vertical range")
+    velocity_std_mps: tuple[float, ...] = spec("m/s", 1e-4, 2.0, "std of the body-frame velocity, x y z", length=3)
+    initial_std: tuple[float, ...] = spec("SI", 1e-6, 100.0, "initial std of x_q: m (3), m/s (3), rad (3), rad/s (3)", length=12)
+
+
+@dataclass(frozen=True)
+class PlatformEstimatorParams:
+    """UKF 2: the mobile robot's pose and inputs u_m = [v, omega] from the marker pose."""
+
+    sigma_points: SigmaPointParams = spec("-", desc="sigma point scaling")
+    late_tolerance_s: float = spec("s", 0.0, 1.0, "a marker pose at most this much older than the filter is fused as if taken now; older ones are dropped")
+    process_noise_position: float = spec("m/sqrt(s)", 0.0, 10.0, "white-noise density on P_m (wheel slip)")
+    process_noise_attitude: tuple[float, ...] = spec("rad/sqrt(s)", 0.0, 10.0, "white-noise density on the robot's roll, pitch, yaw", length=3)
+    process_noise_speed: float = spec("m/s/sqrt(s)", 0.0, 10.0, "random walk of v")
+    process_noise_turn_rate: float = spec("rad/s/sqrt(s)", 0.0, 10.0, "random walk of omega")
+    marker_position_std_m: tuple[float, ...] = spec("m", 1e-5, 1.0, "std of the marker position, optical frame x y z (z is depth)", length=3)
+    marker_rotation_std_rad: float = spec("rad", 1e-5, 1.0, "std of the marker rotation, per axis")
+    initial_std: tuple[float, ...] = spec("SI", 1e-6, 100.0, "initial std of [P_m (m, 3), euler_m (rad, 3), v (m/s), omega (rad/s)]", length=8)
+
+
 # --------------------------------------------------------------------------------------
 # Generic machinery: walk the dataclass schema, check a nested mapping against it.
 

@@ -1,0 +1,98 @@
+# The two UKFs (quad_estimator, platform_estimator) and the simulated sensors (sim_plant), used
+# with ardrone_pioneer.yaml for the model values:
+#   --ros-args --params-file config/ardrone_pioneer.yaml --params-file config/estimators.yaml
+# Units SI and radians; every number is a float so that rclpy declares it as a double.
+quad_estimator:
+  ros__parameters:
+    ukf:
+      sigma_points:
+        # alpha = 1, kappa = 0: all weights positive (W0 = 0 for the mean, 2 for the
+        # covariance), so P stays positive definite; the points lie sqrt(12) sigma out.
+        alpha: 1.0
+        beta: 2.0
+        kappa: 0.0
+      # One IMU period (5-10 ms) plus DDS jitter (< 2 ms, DESIGN.md section 2), doubled: an
+      # altitude or velocity message overtaken by an IMU message is still fused. At 1 m/s it
+      # shifts the measurement by at most 2 cm.
+      late_tolerance_s: 0.02
+      # The attitude loop's natural frequency is 6.3 rad/s; RK2 steps of 10 ms keep the
+      # prediction through a long dropout as accurate as at the IMU rate.
+      max_step_s: 0.01
+      # Process noise covers the plant's model error (sim.yaml: 5 % mass, 15 % inertia, 30 %
+      # drag, 5-10 % gains) and gusts. Position: only what the velocity leaves out.
+      process_noise_position: [0.02, 0.02, 0.02]
+      # Velocity: the drag acts on the airspeed, and the model knows no wind: 1 m/s of wind is
+      # 0.45 m/s^2 unmodelled; with 0.1 the velocity then lags by 8 cm/s (3.8 sigma), with 0.3
+      # it stays within 2.1 sigma.
+      process_noise_velocity: [0.3, 0.3, 0.3]
+      # Attitude: the model integrates the rates; this only covers the integration error.
+      process_noise_attitude: [0.02, 0.02, 0.02]
+      # 5-10 % gain errors on K_phi = 40 against attitude errors up to 0.35 rad: about 1 rad/s^2
+      # for a few tenths of a second. The gyro at 100 Hz dominates the rates anyway.
+      process_noise_rate: [0.5, 0.5, 0.2]
+      # Measurement noise: the nominal sensor noise below (sim_plant.sensors), a little more
+      # where the filter leaves something out.
+      attitude_std_rad: [0.0087, 0.0087, 0.0175]
+      rate_std_radps: 0.003          # white 0.002 rad/s plus room for the bias walk
+      altitude_std_m: 0.025          # 0.02 m, plus surface roughness and the platform's edge
+      velocity_std_mps: [0.06, 0.06, 0.12]
+      # Start: a level hover guess, 1 m in position, 1 m/s, 0.2 rad (0.5 rad in yaw), 0.5 rad/s.
+      initial_std: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2, 0.5, 0.5, 0.5, 0.5]
+
+platform_estimator:
+  ros__parameters:
+    ukf:
+      sigma_points:
+        # As for the quadrotor: positive weights, points sqrt(8) sigma out.
+        alpha: 1.0
+        beta: 2.0
+        kappa: 0.0
+      # Marker poses come from one camera, in order; only a caller that predicts the filter
+      # ahead of them (instead of asking robot_state(t) / platform_state(t), which predict
+      # without moving it) would see them late. 20 ms, as for the quadrotor: at the robot's
+      # 0.3 m/s, 6 mm.
+      late_tolerance_s: 0.02
+      # Wheel slip on the Pioneer: a few cm per second.
+      process_noise_position: 0.02
+      # The ground's roll and pitch change slowly (entering a ramp); the yaw follows omega.
+      process_noise_attitude: [0.02, 0.02, 0.01]
+      # The robot's own trajectory changes v and omega without warning: a Pioneer accelerates
+      # at about 0.3 m/s^2 and turns up to 100 deg/s; these random walks let the filter follow
+      # a step of 0.15 rad/s in omega within about a second.
+      process_noise_speed: 0.1
+      process_noise_turn_rate: 0.1
+      # The marker detector's noise (a 0.3 m marker at 1-2 m, IPPE square with sub-pixel
+      # corners, DESIGN.md section 2: about 1 cm across the image, 2-3 cm in depth, a few
+      # degrees in rotation). To be revised against the detector's measured figures.
+      marker_position_std_m: [0.01, 0.01, 0.03]
+      marker_rotation_std_rad: 0.03
+      # Start: from a first detection (robot_pose_from_marker) the pose is good to a few cm and
+      # degrees; v and omega are unknown: the robot's range, 0.5 m/s and 0.3 rad/s.
+      initial_std: [0.3, 0.3, 0.3, 0.1, 0.1, 0.3, 0.5, 0.3]
+
+sim_plant:
+  ros__parameters:
+    sensors:
+      # DESIGN.md section 3 asks for IMU >= 100 Hz; the drone's raw navdata gives 200 Hz. 100 Hz
+      # halves the estimator's load (one prediction, ~1.5 ms, per IMU message).
+      imu_rate_hz: 100.0
+      # The sonar: an echo from 6 m takes 35 ms, so it cannot ping much faster than 25 Hz.
+      altitude_rate_hz: 25.0
+      # Optical flow as navdata's demo mode (ardrone_autonomy's default) delivers it: 15 Hz,
+      # the slowest stream the estimator has to live with.
+      velocity_rate_hz: 15.0
+      # navdata reports the on-board attitude estimate as Euler angles: assumed 0.5 deg white
+      # noise in roll and pitch, twice that in yaw (gyro and magnetometer only).
+      attitude_std_rad: [0.0087, 0.0087, 0.0175]
+      # A consumer MEMS IMU (MPU-6000 class datasheet: 0.005 deg/s/sqrt(Hz) gyro, 400 ug/sqrt(Hz)
+      # accelerometer) gives 0.0006 rad/s and 0.03 m/s^2 per sample at 100 Hz; the running
+      # motors' vibration raises both about threefold.
+      gyro_std_radps: 0.002
+      gyro_bias_walk: 0.0001         # 0.3 mrad/s after 10 s: the flat trim at take-off holds
+      accel_std_mps2: 0.1
+      accel_bias_walk: 0.001
+      # Ultrasound ranging: assumed 2 cm (echo timing, 8.6 mm wavelength at 40 kHz).
+      altitude_std_m: 0.02
+      # Optical flow over textured ground at 1-2 m: assumed 5 cm/s; the vertical component
+      # comes from the differentiated sonar and is noisier.
+      velocity_std_mps: [0.05, 0.05, 0.1]

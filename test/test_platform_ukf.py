@@ -1,0 +1,203 @@
+"""UKF 2: a robot turning on a slope, seen through noisy marker poses from an imperfect quadrotor estimate.
+
+The robot climbs across a 10 deg slope (steepest ascent to its left) at 0.3 m/s carrying the
+paper's 18.5 deg platform, and turns at 0.2 rad/s from t = 1 s. The quadrotor flies 1.5 m
+behind and 0.4 m above the platform, rolling, pitching and yawing a little. The filter gets the
+quadrotor estimate as UKF 1 delivers it: its position drifting as a random walk (x and y are
+dead-reckoned), its attitude with white errors, each with its covariance reported; and 30 Hz
+marker poses with the noise of estimators.yaml, none from t = 6 s to 7 s. It starts 0.3 m and
+0.3 rad (yaw) off, with v = omega = 0.
+"""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from uav_landing.estimation import PlatformUKF
+from uav_landing.estimation.timed_ukf import wrap
+from uav_landing.geometry import R_to_euler, axis_angle_to_R, rot_z
+from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
+from uav_landing.models.mobile_robot import attitude_on_ground, ground_normal
+from uav_landing.params import PlatformEstimatorParams, load_group
+
+from conftest import CONFIG
+
+DT = 1.0 / 30.0
+DURATION = 10.0
+LOSS = (6.0, 7.0)
+T_CONVERGED = 2.0  # s
+INSIDE = 0.97  # fraction of per-axis samples within 3 sigma after T_CONVERGED (Gaussian: 0.9973)
+QUAD_DRIFT = 0.02  # m/sqrt(s): random walk of the quadrotor's position estimate
+QUAD_ATTITUDE_STD = np.array([0.004, 0.004, 0.006])  # rad: UKF 1's attitude std (test_quad_ukf)
+GUESS_ERROR = np.array([0.3, -0.25, 0.1, 0.05, -0.05, 0.3])
+NAMES = ["P_m.x", "P_m.y", "P_m.z", "phi_m", "theta_m", "psi_m", "v", "omega",
+         "P_p.x", "P_p.y", "P_p.z", "phi_p", "theta_p", "psi_p", "V_p.x", "V_p.y", "V_p.z", "omega_p.z"]
+
+
+def u_m(t):
+    return np.array([0.3, 0.0 if t < 1.0 else 0.2])
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_group(PlatformEstimatorParams, CONFIG / "estimators.yaml", "ukf", "platform_estimator")
+
+
+@pytest.fixture(scope="module")
+def setup(model_params):
+    return PlatformGeometry.from_params(model_params.platform), CameraModel(model_params.camera)
+
+
+def quad_pose(x_m, geometry, t):
+    """The true quadrotor state behind the platform, camera towards it."""
+    P_p = geometry.pose(x_m)[0]
+    psi = x_m[8]
+    x_q = np.zeros(12)
+    x_q[0:3] = P_p + rot_z(psi) @ np.array([-1.5, 0.1 * math.sin(t), 0.4])
+    x_q[6:9] = [0.05 * math.sin(1.3 * t), 0.08 * math.cos(0.9 * t), psi + 0.1 * math.sin(0.5 * t)]
+    return x_q
+
+
+def marker(camera, geometry, x_q, x_m, p, rng):
+    """A detector's noisy (P_pc, R_cp) of the true platform from the true camera."""
+    P_p, R_p = geometry.pose(x_m)
+    w = p.marker_rotation_std_rad * rng.standard_normal(3)
+    return (camera.point_in_camera(x_q, P_p) + np.asarray(p.marker_position_std_m) * rng.standard_normal(3),
+            camera.pose(x_q)[1].T @ R_p @ axis_angle_to_R(w, np.linalg.norm(w)))
+
+
+def outputs(ukf, x_m, geometry, t):
+    """Errors and stds of [P_m, euler_m, v, omega, P_p, euler_p, V_p, omega_p.z] (18)."""
+    xm, P_xm = ukf.robot_state()
+    u, P_u = ukf.inputs()
+    y, P_y = ukf.platform_state()
+    P_p, R_p = geometry.pose(x_m)
+    V_p, omega_p = geometry.velocity(x_m)
+    i = [0, 1, 2, 6, 7, 8]
+    e = np.concatenate([xm[i] - x_m[i], u - u_m(t), y[0:3] - P_p, y[3:6] - R_to_euler(R_p),
+                        y[6:9] - V_p, [y[11] - omega_p[2]]])
+    e[[3, 4, 5, 11, 12, 13]] = wrap(e[[3, 4, 5, 11, 12, 13]])
+    s = np.sqrt(np.concatenate([np.diag(P_xm)[i], np.diag(P_u), np.diag(P_y)[0:9], [P_y[11, 11]]]))
+    return e, s
+
+
+@pytest.fixture(scope="module")
+def tracking(setup, params):
+    """(times, errors, stds, filter) over the run."""
+    geometry, camera = setup
+    rng = np.random.default_rng(11)
+    n = ground_normal(math.radians(10.0), math.radians(90.0))
+    x_m = MobileRobotModel.state(np.zeros(3), attitude_on_ground(n, 0.0), u_m(0.0))
+    s0 = np.concatenate([x_m[0:3], x_m[6:9]]) + GUESS_ERROR
+    ukf = PlatformUKF(geometry, camera, params, np.concatenate([s0, [0.0, 0.0]]), t0=0.0)
+    drift = np.zeros(3)
+    ts, errors, sigmas = [], [], []
+    for k in range(1, round(DURATION / DT) + 1):
+        t = k * DT
+        x_m = MobileRobotModel.step(x_m, u_m(t - DT), DT)
+        drift += QUAD_DRIFT * math.sqrt(DT) * rng.standard_normal(3)
+        x_q = quad_pose(x_m, geometry, t)
+        x_q_est = x_q.copy()
+        x_q_est[0:3] += drift
+        x_q_est[6:9] += QUAD_ATTITUDE_STD * rng.standard_normal(3)
+        P_q = np.zeros((12, 12))
+        P_q[0:3, 0:3] = np.eye(3) * QUAD_DRIFT**2 * t
+        P_q[6:9, 6:9] = np.diag(QUAD_ATTITUDE_STD**2)
+        if LOSS[0] <= t < LOSS[1]:
+            ukf.predict(t)
+        else:
+            assert ukf.update_marker(t, *marker(camera, geometry, x_q, x_m, params, rng), x_q_est, P_q)
+        e, s = outputs(ukf, x_m, geometry, t)
+        ts.append(t)
+        errors.append(e)
+        sigmas.append(s)
+    return np.array(ts), np.array(errors), np.array(sigmas), ukf
+
+
+def test_tracks_a_turning_robot_on_a_slope_within_3_sigma(tracking):
+    ts, E, S, ukf = tracking
+    after = ts >= T_CONVERGED
+    inside = np.mean(np.abs(E[after]) <= 3.0 * S[after], axis=0)
+    assert np.all(inside >= INSIDE), dict(zip(NAMES, inside.round(3)))
+    # v and omega converge to the truth from 0: within 5 cm/s and 0.05 rad/s (rms), 3 sigma
+    # bounds below 0.25 m/s and 0.25 rad/s, once the marker is back too
+    seen = after & ((ts < LOSS[0]) | (ts >= LOSS[1] + 1.0))
+    rms = np.sqrt(np.mean(E[seen] ** 2, axis=0))
+    assert rms[6] < 0.05 and rms[7] < 0.05, rms
+    assert np.all(3.0 * S[seen][:, 6:8] < 0.25)
+    # the robot's roll and pitch (the slope) and yaw to within 1.5 deg
+    assert np.all(rms[3:6] < math.radians(1.5)), rms
+    assert ukf.dropped == {}
+
+
+def test_coasts_through_a_one_second_marker_loss_with_growing_covariance(tracking):
+    ts, E, S, _ = tracking
+    lost = (ts >= LOSS[0]) & (ts < LOSS[1])
+    S_lost = S[lost]
+    # the filter's own uncertainty (position, yaw, v, omega) grows at every step of the loss
+    for j in (0, 1, 5, 6, 7):
+        assert np.all(np.diff(S_lost[:, j]) > 0.0), NAMES[j]
+    assert np.all(np.abs(E[lost]) <= 3.0 * S_lost)
+    # and shrinks back once the marker is seen again
+    back = (ts >= LOSS[1] + 1.0) & (ts < LOSS[1] + 1.1)
+    assert np.all(S[back][0, [5, 6, 7]] < S_lost[-1, [5, 6, 7]])
+
+
+def test_outputs_at_a_later_time_are_the_prediction_and_leave_the_filter_alone(tracking):
+    ukf = tracking[3]
+    t, x, P = ukf.t, ukf.state, ukf.covariance
+    later = copy.deepcopy(ukf)
+    later.predict(t + 0.1)
+    for name in ("robot_state", "platform_state", "inputs"):
+        y, Py = getattr(ukf, name)(t + 0.1)
+        y_ref, Py_ref = getattr(later, name)()
+        np.testing.assert_allclose(y, y_ref, atol=1e-12)
+        np.testing.assert_allclose(Py, Py_ref, atol=1e-12)
+    assert ukf.t == t
+    np.testing.assert_array_equal(ukf.state, x)
+    np.testing.assert_array_equal(ukf.covariance, P)
+    # inputs() at the filter's time is the filter's own (v, omega) block
+    u, P_u = ukf.inputs()
+    np.testing.assert_allclose(u, x[6:8], atol=1e-12)
+    np.testing.assert_allclose(P_u, P[6:8, 6:8], atol=1e-12)
+
+
+def test_robot_pose_from_marker_inverts_the_measurement(setup, params):
+    geometry, camera = setup
+    n = ground_normal(math.radians(13.0), 0.3)
+    x_m = MobileRobotModel.state(np.array([0.4, -0.2, 0.1]), attitude_on_ground(n, 0.7), [0.3, 0.1])
+    s = np.concatenate([x_m[0:3], x_m[6:9], [0.3, 0.1]])
+    x_q = quad_pose(x_m, geometry, 0.3)
+    ukf = PlatformUKF(geometry, camera, params, np.zeros(8))
+    P_m, euler_m = ukf.robot_pose_from_marker(*ukf.marker_pose(s, x_q), x_q)
+    np.testing.assert_allclose(P_m, x_m[0:3], atol=1e-12)
+    np.testing.assert_allclose(euler_m, x_m[6:9], atol=1e-12)
+    # the marker pose is the platform frame in the optical frame (x right, y down, z ahead): the
+    # platform lies ahead, its normal points up (-y) and leans back towards the camera (-z)
+    P_pc, R_cp = ukf.marker_pose(s, x_q)
+    assert P_pc[2] > 1.0 and R_cp[1, 2] < -0.7 and R_cp[2, 2] < 0.0
+
+
+def test_nan_and_stale_marker_poses_are_dropped_and_counted(setup, params):
+    geometry, camera = setup
+    x_m = MobileRobotModel.state(np.zeros(3), np.zeros(3), [0.3, 0.0])
+    s = np.concatenate([x_m[0:3], x_m[6:9], [0.3, 0.0]])
+    x_q = quad_pose(x_m, geometry, 0.0)
+    ukf = PlatformUKF(geometry, camera, params, s)
+    P_pc, R_cp = ukf.marker_pose(s, x_q)
+    assert ukf.update_marker(0.5, P_pc, R_cp, x_q)
+    x, P = ukf.state, ukf.covariance
+    assert not ukf.update_marker(0.6, P_pc * np.nan, R_cp, x_q)
+    assert not ukf.update_marker(0.6, P_pc, R_cp, x_q, np.full((12, 12), np.inf))
+    assert not ukf.update_marker(0.5 - params.late_tolerance_s - 0.01, P_pc, R_cp, x_q)
+    assert not ukf.update_marker(math.inf, P_pc, R_cp, x_q)
+    np.testing.assert_array_equal(ukf.state, x)
+    np.testing.assert_array_equal(ukf.covariance, P)
+    assert ukf.dropped == {"marker.nan": 3, "marker.stale": 1} and ukf.accepted["marker"] == 1
+    # a detector's own covariance replaces the configured one: a vaguer pose teaches less
+    sure, vague = (PlatformUKF(geometry, camera, params, s) for _ in range(2))
+    R_cfg = np.diag(np.concatenate([params.marker_position_std_m, [params.marker_rotation_std_rad] * 3]) ** 2)
+    assert sure.update_marker(0.5, P_pc, R_cp, x_q) and vague.update_marker(0.5, P_pc, R_cp, x_q, R_marker=4 * R_cfg)
+    assert np.trace(vague.covariance[0:6, 0:6]) > np.trace(sure.covariance[0:6, 0:6])

@@ -1,0 +1,185 @@
+"""UKF 1 on the simulated plant's sensor stream: convergence, 3-sigma consistency, dropouts, bad messages.
+
+The stream: the mismatched plant (sim.yaml: heavier, draggier, other gains) with gusts, over
+8 deg sloped ground, flown through a sequence of roll, pitch, climb and yaw-rate commands for
+8 s, the yaw crossing +-pi; the nominal sensor noise of estimators.yaml. The filter starts
+0.4-0.5 m, 0.2-0.4 m/s and 0.3 rad (yaw) off.
+"""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from uav_landing.estimation import QuadUKF
+from uav_landing.estimation.timed_ukf import angle_mean, angle_residual, wrap
+from uav_landing.models import QuadrotorModel
+from uav_landing.params import QuadEstimatorParams, SensorParams, load_group, load_sim_params
+from uav_landing.sim.plant import Plant
+from uav_landing.sim.scenario import parse_scenario
+from uav_landing.sim.sensors import AltitudeReading, ImuReading, SimulatedSensors, VelocityReading
+
+from conftest import CONFIG
+
+ESTIMATORS = CONFIG / "estimators.yaml"
+DURATION = 8.0
+T_CONVERGED = 1.0  # s after the start, for every observable state
+INSIDE = 0.97  # fraction of per-axis samples within 3 sigma after T_CONVERGED (Gaussian: 0.9973)
+GUESS_ERROR = np.array([0.4, -0.5, 0.3, 0.3, -0.2, 0.15, 0.05, -0.05, 0.3, 0.0, 0.0, 0.0])
+COMMANDS = [(1.0, [0.0, 0.0, 0.15, 0.0]), (2.0, [0.3, 0.1, -0.15, 0.8]), (3.0, [-0.3, -0.15, 0.0, 0.8]),
+            (4.0, [0.0, 0.1, 0.1, -0.8]), (5.0, [0.2, 0.0, -0.1, 0.0]), (6.0, [0.0, 0.0, 0.0, 0.0])]
+SCENARIO = {
+    "name": "estimator", "duration_s": 20.0, "seed": 3,
+    "ground": {"slope_deg": 8.0, "slope_heading_deg": 30.0},
+    "platform": {"size_m": [1.0, 0.7], "tilt_deg": 10.0, "tilt_axis": "pitch", "offset_m": [0.0, 0.0, 0.45],
+                 "marker": {"dictionary": "DICT_4X4_50", "id": 0, "size_m": 0.3}},
+    "robot": {"trajectory": [{"v_mps": 0.0, "omega_radps": 0.0, "duration_s": 1.0}]},
+    # far from the platform: the altimeter sees the ground throughout
+    "quad": {"start_relative_m": [-3.0, 2.0, 1.2], "start_velocity_mps": [0.2, 0.0, 0.0], "start_yaw_deg": 170.0},
+    "disturbances": {"wind_mps": [0.0, 0.0, 0.0], "gust_std_mps": 0.05, "sensor_noise": "nominal"},
+}
+
+
+@pytest.fixture(scope="module")
+def flight(model_params):
+    """(events, truth, ground normal): time-ordered ("command" | "reading", t, payload); true x_q by IMU time."""
+    plant = Plant(parse_scenario(copy.deepcopy(SCENARIO)), model_params,
+                  load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"]))
+    sensors = SimulatedSensors.for_plant(plant, load_group(SensorParams, ESTIMATORS, "sensors", "sim_plant"))
+    for t, u in COMMANDS:
+        plant.send(np.array(u), t)
+    pending = [(0.0, plant.initial.u_trim)] + [(t, np.array(u)) for t, u in COMMANDS]
+    events, truth = [], {}
+    while plant.t < DURATION:
+        while pending and pending[0][0] <= plant.t + 1e-9:
+            events.append(("command",) + pending.pop(0))
+        for r in sensors.read_plant(plant):
+            events.append(("reading", r.t, r))
+            if isinstance(r, ImuReading):
+                truth[r.t] = plant.x_q.copy()
+        assert plant.step() is None
+    return events, truth, plant.n_ground
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_group(QuadEstimatorParams, ESTIMATORS, "ukf", "quad_estimator")
+
+
+def run(flight, model_params, params, drop=lambda t, reading: False):
+    """Feed the stream less the readings ``drop`` selects: (times, errors, sigmas, heights) by IMU time, the filter.
+
+    Where an IMU reading is dropped, the filter predicts to its time instead (as a node's timer would).
+    heights: (estimate, its std, truth) of the height above the ground, h = n . P_q / n_z, what the
+    altimeter observes on the slope (x_q, y_q and z_q alone are not observable there).
+    """
+    events, truth, n_ground = flight
+    ukf = QuadUKF(QuadrotorModel.from_params(model_params), params, truth[min(truth)] + GUESS_ERROR, t0=0.0)
+    a = np.concatenate([n_ground / n_ground[2], np.zeros(9)])
+    ts, errors, sigmas, heights = [], [], [], []
+    for kind, t, payload in events:
+        if kind == "command":
+            ukf.set_command(t, payload)
+            continue
+        r = payload
+        if drop(t, r):
+            if not isinstance(r, ImuReading):
+                continue
+            ukf.predict(t)
+        elif isinstance(r, ImuReading):
+            ukf.update_imu(t, r.R, r.omega)
+        elif isinstance(r, AltitudeReading):
+            ukf.update_altitude(t, r.range_m, surface=(np.zeros(3), n_ground))
+        else:
+            ukf.update_velocity(t, r.v_body)
+        if isinstance(r, ImuReading):
+            x, P = ukf.state, ukf.covariance
+            e = x - truth[t]
+            e[6:9] = wrap(e[6:9])
+            ts.append(t)
+            errors.append(e)
+            sigmas.append(np.sqrt(np.diag(P)))
+            heights.append((a @ x, math.sqrt(a @ P @ a), a @ truth[t]))
+    return np.array(ts), np.array(errors), np.array(sigmas), np.array(heights), ukf
+
+
+def test_converges_from_a_wrong_guess_and_stays_within_3_sigma(flight, model_params, params):
+    ts, E, S, H, ukf = run(flight, model_params, params)
+    # the test flight does cross the yaw wrap-around
+    yaw = np.array([flight[1][t][8] for t in ts])
+    assert yaw.min() < math.pi < yaw.max()
+
+    after = ts >= T_CONVERGED
+    inside = np.mean(np.abs(E[after]) <= 3.0 * S[after], axis=0)
+    assert np.all(inside >= INSIDE), inside
+    # the bounds are tight where the sensors observe: velocity, attitude, rates, height
+    sig = S[after].max(axis=0)
+    assert np.all(sig[3:6] < 0.1) and np.all(sig[6:8] < 0.006) and sig[8] < 0.01 and np.all(sig[9:12] < 0.005), sig
+    rms = np.sqrt(np.mean(E[after] ** 2, axis=0))
+    assert np.all(rms[3:6] < 0.06) and np.all(rms[6:9] < 0.007) and np.all(rms[9:12] < 0.003), rms
+    h_err, h_sig = (H[:, 0] - H[:, 2])[after], H[after, 1]
+    assert np.all(h_sig < 0.02) and np.mean(np.abs(h_err) <= 3.0 * h_sig) >= INSIDE
+    # x and y are dead-reckoned: the initial error stays, inside a covariance that grows
+    assert np.all(S[-1, 0:2] > S[after][0, 0:2]) and np.all(np.abs(E[:, 0:2]) <= 3.0 * S[:, 0:2])
+    assert ukf.dropped == {} and ukf.accepted["imu"] == len(ts)
+
+
+@pytest.mark.parametrize("lost", [(AltitudeReading, VelocityReading), (ImuReading, AltitudeReading, VelocityReading)])
+def test_a_one_second_dropout_predicts_with_growing_covariance(flight, model_params, params, lost):
+    gap = (4.0, 5.0)
+    ts, E, S, H, ukf = run(flight, model_params, params,
+                           drop=lambda t, r: gap[0] <= t < gap[1] and isinstance(r, lost))
+    in_gap = (ts >= gap[0]) & (ts < gap[1])
+    S_gap = S[in_gap]
+    # without the altimeter and the optical flow, the velocity's and the height's uncertainty grow
+    # all through the gap; with nothing at all, so do the position's and the attitude's, and the
+    # rates' ends higher (the low-level controller's damping pulls the rates to the command, so
+    # their spread may shrink for a step)
+    grows = slice(0, 9) if ImuReading in lost else slice(3, 6)
+    assert np.all(np.diff(S_gap[:, grows], axis=0) >= -1e-12)
+    assert ImuReading not in lost or np.all(S_gap[-1] > S[ts < gap[0]][-1])
+    assert np.all(np.diff(H[in_gap, 1]) >= -1e-12) and H[in_gap, 1][-1] > 2.0 * H[in_gap, 1][0]
+    assert np.all(np.abs(E[in_gap]) <= 3.0 * S_gap)
+    # and the filter settles again afterwards
+    after = ts >= T_CONVERGED
+    assert np.all(np.mean(np.abs(E[after]) <= 3.0 * S[after], axis=0) >= INSIDE)
+    assert S[-1, 3] < 0.1
+
+
+def test_nan_stale_and_out_of_order_messages_are_dropped_counted_and_leave_no_trace(model_params, params):
+    model = QuadrotorModel.from_params(model_params)
+    x0 = model.hover_state((0.0, 0.0, 1.0))
+    R0, w0 = np.eye(3), np.zeros(3)
+    good, bad = QuadUKF(model, params, x0), QuadUKF(model, params, x0)
+    for f in (good, bad):
+        f.set_command(0.0, [0.1, 0.0, 0.0, 0.0])
+        f.update_imu(0.01, R0, w0)
+        f.update_altitude(0.01, 1.0)
+    tol = params.late_tolerance_s
+    # what `bad` also receives, none of which may change it or raise
+    assert not bad.update_imu(0.02, R0, [np.nan, 0.0, 0.0])
+    assert not bad.update_velocity(0.02, [0.0, np.inf, 0.0])
+    assert not bad.update_altitude(math.nan, 1.0)
+    assert not bad.update_altitude(0.01 - tol - 1e-3, 1.0)  # older than the tolerance
+    assert not bad.set_command(-0.5, [0.5, 0.0, 0.0, 0.0])  # older than the command in force
+    assert not bad.set_command(0.02, [np.nan] * 4)
+    assert not bad.update_altitude(0.01, 1.0, surface=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)))  # a vertical "floor"
+    bad.predict(0.0)  # backwards: a no-op
+    np.testing.assert_array_equal(bad.state, good.state)
+    np.testing.assert_array_equal(bad.covariance, good.covariance)
+    assert bad.dropped == {"imu.nan": 1, "velocity.nan": 1, "altitude.nan": 1, "altitude.stale": 1,
+                           "command.stale": 1, "command.nan": 1, "altitude.rejected": 1}
+    # a message late by less than the tolerance is fused, as if taken now
+    for f in (good, bad):
+        f.update_imu(0.05, R0, w0)
+    assert bad.update_velocity(0.05 - tol / 2, np.zeros(3))
+    assert bad.t == 0.05 and bad.accepted["velocity"] == 1
+    assert np.trace(bad.covariance[3:6, 3:6]) < np.trace(good.covariance[3:6, 3:6])
+
+
+def test_angle_means_and_residuals_take_the_short_way_round():
+    sig = np.array([[3.1], [-3.1], [3.0], [-3.0]])  # about pi, either side
+    m = angle_mean([0])(sig, np.full(4, 0.25))
+    assert abs(wrap(m[0] - math.pi)) < 1e-12
+    assert angle_residual([0])(np.array([3.1]), np.array([-3.1]))[0] == pytest.approx(6.2 - 2 * math.pi)

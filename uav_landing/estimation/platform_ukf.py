@@ -1,0 +1,152 @@
+"""UKF 2: the mobile robot's pose and inputs from the marker seen by the quadrotor's camera.
+
+State s = [P_m (3), euler_m (3), v, omega] (8). The robot's V_m and omega_mb follow from it
+(``MobileRobotModel.state``), so they are not states of their own (they would make P singular).
+The process is :meth:`MobileRobotModel.step`, exact for u_m = [v, omega] held over the step,
+with u_m a random walk. It predicts through marker loss with growing covariance, as the paper
+does in the last steps of the landing.
+
+Measurement: the platform frame C_p in the camera's optical frame, as the marker detector
+returns it: position P_pc = R_c^T (P_p - P_c) and rotation R_cp = R_c^T R_p, through
+:class:`PlatformGeometry` (T_p, R_mp) and :class:`CameraModel` at the quadrotor estimate. The
+rotation enters as the rotation vector of R_ref^T R_cp, with R_ref the prediction at the mean:
+near zero for every sigma point, so plain subtraction and averaging hold.
+
+The quadrotor estimate's uncertainty, a documented approximation:
+
+- its attitude error acts like measurement noise (the IMU measures attitude at a high rate, so
+  the error decorrelates quickly): its covariance, carried through the measurement model by an
+  unscented transform at the filter's mean, is added to R;
+- its position error does not: x and y are dead-reckoned and drift slowly, so successive marker
+  poses share the same error and fusing it as white noise would make P far too small. The filter
+  therefore estimates the robot in the frame of the quadrotor's position estimate (``covariance``
+  is that relative uncertainty), and the world-frame outputs (:meth:`robot_state`,
+  :meth:`platform_state`) add the quadrotor's position covariance, assumed independent.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints
+from scipy.spatial.transform import Rotation
+
+from uav_landing.estimation.timed_ukf import TimedUKF, unscented_transform_rows
+from uav_landing.geometry import R_to_euler
+from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
+from uav_landing.params import PlatformEstimatorParams
+
+EULER_IDX = (3, 4, 5)
+
+
+def x_m_of(s: np.ndarray) -> np.ndarray:
+    """x_m (12) of the filter state s = [P_m, euler_m, v, omega]."""
+    return MobileRobotModel.state(s[0:3], s[3:6], s[6:8])
+
+
+def _log(R: np.ndarray) -> np.ndarray:
+    """The rotation vector of R in closed form (scipy's takes 0.1 ms); scipy's near pi, where the form is inaccurate."""
+    c = (np.trace(R) - 1.0) / 2.0
+    if c < -0.99:
+        return Rotation.from_matrix(R).as_rotvec()
+    th = np.arccos(min(c, 1.0))
+    k = 0.5 + th * th / 12.0 if th < 1e-4 else th / (2.0 * np.sin(th))
+    return k * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+class PlatformUKF(TimedUKF):
+    """The robot carrying the platform, seen through the marker (module docstring)."""
+
+    def __init__(self, geometry: PlatformGeometry, camera: CameraModel, params: PlatformEstimatorParams,
+                 s0: Any, t0: float = 0.0, P0: Any = None):
+        self.geometry = geometry
+        self.camera = camera
+        self.params = params
+        p = params
+        q = np.concatenate([[p.process_noise_position] * 3, p.process_noise_attitude,
+                            [p.process_noise_speed, p.process_noise_turn_rate]])
+        P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
+        super().__init__(self._fx_batch, s0, P0, t0, q, p.sigma_points, EULER_IDX, p.late_tolerance_s)
+        std = np.concatenate([p.marker_position_std_m, [p.marker_rotation_std_rad] * 3])
+        self._R_marker = np.diag(std ** 2)
+        sp = p.sigma_points
+        self._attitude_points = MerweScaledSigmaPoints(3, sp.alpha, sp.beta, sp.kappa)
+        self.P_q_position = np.zeros((3, 3))
+        """The quadrotor's position covariance at the last marker update (added to the world-frame outputs)."""
+
+    @staticmethod
+    def _fx_batch(sigmas: np.ndarray, dt: float) -> np.ndarray:
+        def fx(s: np.ndarray) -> np.ndarray:
+            x1 = MobileRobotModel.step(x_m_of(s), s[6:8], dt)
+            return np.concatenate([x1[0:3], x1[6:9], s[6:8]])
+
+        return np.array([fx(s) for s in sigmas])
+
+    def marker_pose(self, s: np.ndarray, x_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P_pc, R_cp): the platform frame in the optical frame, for robot state s and quadrotor state x_q."""
+        P_p, R_p = self.geometry.pose(x_m_of(s))
+        return self.camera.point_in_camera(x_q, P_p), self.camera.pose(x_q)[1].T @ R_p
+
+    def robot_pose_from_marker(self, P_pc: Any, R_cp: Any, x_q: Any) -> tuple[np.ndarray, np.ndarray]:
+        """(P_m, euler_m) that a marker pose implies at the quadrotor state x_q: a start from a first detection."""
+        P_c, R_c = self.camera.pose(np.asarray(x_q, dtype=float))
+        R_m = R_c @ np.asarray(R_cp, dtype=float) @ self.geometry.R_mp.T
+        return P_c + R_c @ np.asarray(P_pc, dtype=float) - R_m @ self.geometry.T_p, R_to_euler(R_m)
+
+    def update_marker(self, t: float, P_pc: Any, R_cp: Any, x_q: Any, P_q: Any = None,
+                      R_marker: Any = None) -> bool:
+        """Fuse a marker pose (P_pc [m], R_cp) taken at quadrotor estimate x_q with covariance P_q (12 x 12).
+
+        ``R_marker``: the detector's own 6 x 6 covariance over [P_pc, rotation vector delta with
+        R_true = R_cp exp([delta]x)] (the residual's space; ``MarkerObservation.covariance_local``);
+        by default the configured stds.
+        """
+        values = (P_pc, R_cp, x_q) + tuple(v for v in (P_q, R_marker) if v is not None)
+        if not self._accept("marker", t, *values):
+            return False
+        x_q = np.asarray(x_q, dtype=float)
+        R_ref = self.marker_pose(self.ukf.x, x_q)[1]
+
+        def hx(s: np.ndarray, x_q: np.ndarray = x_q) -> np.ndarray:
+            P, R = self.marker_pose(s, x_q)
+            return np.concatenate([P, _log(R_ref.T @ R)])
+
+        R = self._R_marker if R_marker is None else np.asarray(R_marker, dtype=float)
+        if P_q is not None:
+            P_q = np.asarray(P_q, dtype=float)
+            R = R + self._attitude_noise(hx, x_q, P_q[6:9, 6:9])
+        z = np.concatenate([np.asarray(P_pc, dtype=float), _log(R_ref.T @ np.asarray(R_cp, dtype=float))])
+        if not self._update("marker", z, R, hx):
+            return False
+        if P_q is not None:
+            self.P_q_position = P_q[0:3, 0:3].copy()
+        return True
+
+    def _attitude_noise(self, hx: Any, x_q: np.ndarray, P_att: np.ndarray) -> np.ndarray:
+        """Covariance of the predicted marker pose due to the quadrotor's attitude error alone."""
+        sig = self._attitude_points.sigma_points(x_q[6:9], P_att)
+        Z = np.array([hx(self.ukf.x, np.concatenate([x_q[0:6], e, x_q[9:12]])) for e in sig])
+        return unscented_transform_rows(Z, self._attitude_points.Wm, self._attitude_points.Wc)[1]
+
+    def _world(self, g: Any, angles: tuple[int, ...], t: float | None) -> tuple[np.ndarray, np.ndarray]:
+        y, P = self.transform(g, angles, t)
+        P[0:3, 0:3] += self.P_q_position
+        return y, P
+
+    def robot_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """x_m = [P_m, V_m, euler_m, omega_mb] (12) and its covariance, world frame, at the filter's time or t."""
+        return self._world(x_m_of, (6, 7, 8), t)
+
+    def platform_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """[P_p, euler_p (ZYX of R_p), V_p (world), omega_p (platform frame)] (12), covariance; as robot_state."""
+        def g(s: np.ndarray) -> np.ndarray:
+            x_m = x_m_of(s)
+            P_p, R_p = self.geometry.pose(x_m)
+            return np.concatenate([P_p, R_to_euler(R_p), *self.geometry.velocity(x_m)])
+
+        return self._world(g, (3, 4, 5), t)
+
+    def inputs(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """u_m = [v, omega] and its covariance, at the filter's time or t."""
+        return self.transform(lambda s: s[6:8], (), t)
