@@ -1,0 +1,229 @@
+"""What every node needs, once: schema-declared parameters, QoS profiles, throttled warnings, main().
+
+Parameters come from the typed schema (:mod:`uav_landing.params`): each leaf becomes a ROS
+parameter whose descriptor carries its unit, range and description, and every proposed change is
+validated by the same ``build()`` that checks the YAML files, so a value is judged in one place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from typing import Any, Callable, Collection, Iterator, Mapping, get_args, get_origin, get_type_hints
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                               ParameterUninitializedException)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from uav_landing.params import ParamInfo, ParameterError, build, iter_params
+
+# Sensor topics: best effort and volatile, so a subscriber matches any publisher (DESIGN.md 8);
+# a short queue because only the newest sample matters.
+SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+                        history=HistoryPolicy.KEEP_LAST, depth=5)
+# Commands and status: reliable, never transient-local (nothing may need it to connect).
+COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                         history=HistoryPolicy.KEEP_LAST, depth=10)
+
+_SCALAR_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER,
+                 str: Parameter.Type.STRING, bool: Parameter.Type.BOOL}
+_ARRAY_TYPES = {float: Parameter.Type.DOUBLE_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
+                str: Parameter.Type.STRING_ARRAY, bool: Parameter.Type.BOOL_ARRAY}
+
+
+def _leaves(cls: type, prefix: str = "") -> Iterator[tuple[ParamInfo, type, Any]]:
+    """(info, element type, schema default) of every leaf, in iter_params' order."""
+    infos = iter_params(cls, prefix)
+
+    def walk(c: type) -> Iterator[tuple[type, Any]]:
+        hints = get_type_hints(c)
+        for f in dataclasses.fields(c):
+            t = hints[f.name]
+            if dataclasses.is_dataclass(t):
+                yield from walk(t)
+            else:
+                yield (get_args(t)[0] if get_origin(t) is tuple else t), f.default
+
+    for info, (elem, default) in zip(infos, walk(cls)):
+        yield info, elem, default
+
+
+def _lookup(values: Mapping[str, Any], dotted: str) -> Any:
+    for key in dotted.split("."):
+        if not isinstance(values, Mapping) or key not in values:
+            return None
+        values = values[key]
+    return values
+
+
+def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    nested: dict[str, Any] = {}
+    for name, value in flat.items():
+        *groups, leaf = name.split(".")
+        d = nested
+        for g in groups:
+            d = d.setdefault(g, {})
+        d[leaf] = value
+    return nested
+
+
+def _ros_value(elem: type, is_array: bool, value: Any) -> Any:
+    """A YAML value as rclpy wants it: ints widened to floats where the schema says float."""
+    def one(v: Any) -> Any:
+        if elem is float and isinstance(v, int) and not isinstance(v, bool):
+            return float(v)
+        return v
+    if is_array and isinstance(value, (list, tuple)):
+        return [one(v) for v in value]
+    return one(value)
+
+
+def _plain(value: Any) -> Any:
+    """rclpy hands arrays back as array.array or list; the schema wants lists."""
+    if value is not None and not isinstance(value, (str, bytes, bool, int, float)):
+        return list(value)
+    return value
+
+
+def descriptor_for(info: ParamInfo, elem: type, read_only: bool = False) -> ParameterDescriptor:
+    """The ROS descriptor of one schema leaf: type, description with unit, range, read-only."""
+    if dataclasses.is_dataclass(elem):
+        raise TypeError(f"parameter '{info.name}': a list of records cannot be a ROS parameter")
+    is_array = info.type is tuple
+    d = ParameterDescriptor(name=info.name, type=(_ARRAY_TYPES if is_array else _SCALAR_TYPES)[elem].value,
+                            description=info.describe(), read_only=read_only)
+    if info.length is not None:
+        d.additional_constraints = f"exactly {info.length} values"
+    if info.choices:
+        d.additional_constraints = "one of " + ", ".join(info.choices)
+    # Ranges only for scalars (rclpy and ros2 param check them for scalars alone); arrays are
+    # checked element-wise by the schema in the on-set callback.
+    if not is_array and info.lo is not None and info.hi is not None:
+        if elem is float:
+            d.floating_point_range = [FloatingPointRange(from_value=float(info.lo), to_value=float(info.hi), step=0.0)]
+        elif elem is int:
+            d.integer_range = [IntegerRange(from_value=int(info.lo), to_value=int(info.hi), step=0)]
+    return d
+
+
+def declare_from_schema(node: Node, cls: type, prefix: str = "", values: Mapping[str, Any] | None = None,
+                        read_only: Collection[str] = ()) -> Any:
+    """Declare every leaf of schema ``cls`` as ``prefix + name`` on ``node``; return the typed values.
+
+    Defaults come from the nested ``values`` (e.g. the group's part of ``read_ros_yaml``), else
+    the schema's own default; overrides (``--params-file``, ``parameter_overrides``) win as
+    usual. ``read_only`` holds full names, or group names that cover every leaf below them.
+    Every later change is validated by ``build()`` on the merged values and refused with the
+    schema's reason. Raises ParameterError (naming every bad or missing value) at start-up.
+    """
+    values = values or {}
+    leaves = list(_leaves(cls, prefix))
+    names = {info.name for info, _, _ in leaves}
+    frozen = {r.rstrip(".") for r in read_only}
+    for info, elem, default in leaves:
+        ro = any(info.name == r or info.name.startswith(r + ".") for r in frozen)
+        descriptor = descriptor_for(info, elem, ro)
+        value = _lookup(values, info.name[len(prefix):])
+        if value is None and default is not dataclasses.MISSING:
+            value = default
+        if value is None:
+            # Declared by type alone: an override may still fill it, else build() reports it missing.
+            value = (_ARRAY_TYPES if info.type is tuple else _SCALAR_TYPES)[elem]
+        else:
+            value = _ros_value(elem, info.type is tuple, value)
+        try:
+            node.declare_parameter(info.name, value, descriptor)
+        except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+            # An override (--params-file, -p) rclpy itself refused: stop with the schema's words too.
+            raise ParameterError(f"invalid parameters in node {node.get_fully_qualified_name()}:\n"
+                                 f"  parameter '{info.name}': {exc} ({info.describe()})") from exc
+
+    def on_set(params: list[Parameter]) -> SetParametersResult:
+        mine = {p.name: _plain(p.value) for p in params if p.name in names}
+        if not mine:
+            return SetParametersResult(successful=True)
+        merged = {**current_values(node, cls, prefix), **mine}
+        try:
+            build(cls, _nest({k[len(prefix):]: v for k, v in merged.items()}), prefix=prefix)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    # Registered after declaring, so the first declarations are not judged against a half-declared set.
+    node.add_on_set_parameters_callback(on_set)
+    return read_params(node, cls, prefix)
+
+
+def current_values(node: Node, cls: type, prefix: str = "") -> dict[str, Any]:
+    """The node's current values of schema ``cls``, flat by full name."""
+    out: dict[str, Any] = {}
+    for info in iter_params(cls, prefix):
+        try:
+            out[info.name] = _plain(node.get_parameter(info.name).value)
+        except ParameterUninitializedException:
+            out[info.name] = None  # declared by type alone and never set: build() says "missing"
+    return out
+
+
+def read_params(node: Node, cls: type, prefix: str = "") -> Any:
+    """The node's current values of schema ``cls`` as the typed (validated) dataclass."""
+    flat = current_values(node, cls, prefix)
+    return build(cls, _nest({k[len(prefix):]: v for k, v in flat.items()}), prefix=prefix,
+                 source=f"node {node.get_fully_qualified_name()}")
+
+
+class ThrottledWarner:
+    """At most one warning per key every ``period_s``, reporting how many were suppressed since.
+
+    Wall time on purpose: throttling is for the reader of the log, not part of the node's logic.
+    """
+
+    def __init__(self, log: Callable[[str], Any], period_s: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.log = log
+        self.period_s = period_s
+        self._clock = clock
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self.total: dict[str, int] = {}
+
+    def warn(self, key: str, message: str) -> bool:
+        """Log ``message`` unless ``key`` was logged within the period; True when logged."""
+        now = self._clock()
+        self.total[key] = self.total.get(key, 0) + 1
+        last = self._last.get(key)
+        if last is not None and now - last < self.period_s:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return False
+        n = self._suppressed.pop(key, 0)
+        self._last[key] = now
+        self.log(message + (f" ({n} more suppressed in the last {now - last:.1f} s)" if n else ""))
+        return True
+
+
+def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """The Jazzy ``main()``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
+
+    Returns the process exit code: 1 with the message (no traceback) when the parameters are refused.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
