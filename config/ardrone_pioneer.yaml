@@ -144,6 +144,6 @@ nmpc_controller:
         cold_max_iter: 500
         max_failures: 3
         lambda_eps: 0.001
-        # Compile the solvers to C once (about a minute for K = 2..10, cached on disk under
+        # Compile the solvers to C once (about 90 s for K = 2..10 on two cores, cached under
         # ~/.cache/uav_landing, keyed by the formulation): 2-3x faster periods.
         jit: true
