@@ -13,6 +13,8 @@ CONSOLE_SCRIPTS: list[str] = [
     "uav-landing-bench = uav_landing.bench:main",
     "driver_bridge = uav_landing.nodes.driver_bridge:main",
     "marker_detector = uav_landing.nodes.marker_detector:main",
+    "quad_estimator = uav_landing.nodes.quad_estimator:main",
+    "platform_estimator = uav_landing.nodes.platform_estimator:main",
 ]
 
 setup(

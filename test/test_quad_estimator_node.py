@@ -1,0 +1,286 @@
+"""quad_estimator in-process: the simulated plant's sensor stream in, a converging Odometry out; bad messages dropped.
+
+The probe plays sim_plant: it publishes /clock (use_sim_time) and the drone's sensor topics from
+the mismatched plant (sim.yaml) in flight over flat ground, 2 s of a pitch and roll manoeuvre
+from 0.3 m/s; the filter starts with zero velocity on the first IMU message.
+"""
+
+import copy
+import math
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import Log
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import Imu, Range
+
+from conftest import CONFIG
+from uav_landing.estimation.timed_ukf import wrap
+from uav_landing.geometry import R_to_euler, euler_to_R
+from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
+from uav_landing.nodes.quad_estimator import QuadEstimatorNode, output_of
+from uav_landing.params import SensorParams, load_group, load_sim_params
+from uav_landing.sim.plant import Plant
+from uav_landing.sim.scenario import parse_scenario
+from uav_landing.sim.sensors import AltitudeReading, ImuReading, SimulatedSensors
+
+T0 = 100.0  # stamps start here: a zero stamp is malformed
+DURATION = 2.0
+COMMANDS = [(0.5, [0.0, 0.1, 0.15, 0.3]), (1.2, [0.1, -0.1, 0.0, 0.0])]
+SCENARIO = {
+    "name": "quad_estimator_node", "duration_s": 10.0, "seed": 5,
+    "ground": {"slope_deg": 0.0, "slope_heading_deg": 0.0},
+    "platform": {"size_m": [1.0, 0.7], "tilt_deg": 0.0, "tilt_axis": "pitch", "offset_m": [0.0, 0.0, 0.45],
+                 "marker": {"dictionary": "DICT_4X4_50", "id": 0, "size_m": 0.3}},
+    "robot": {"trajectory": [{"v_mps": 0.0, "omega_radps": 0.0, "duration_s": 1.0}]},
+    # far from the platform: the altimeter sees the ground throughout
+    "quad": {"start_relative_m": [-3.0, 2.0, 1.2], "start_velocity_mps": [0.3, 0.0, 0.0], "start_yaw_deg": 20.0},
+    "disturbances": {"wind_mps": [0.0, 0.0, 0.0], "gust_std_mps": 0.0, "sensor_noise": "nominal"},
+}
+
+
+def stamp(t):
+    return TimeMsg(sec=int(t), nanosec=int(round((t % 1.0) * 1e9)) % 1_000_000_000)
+
+
+@pytest.fixture(scope="module")
+def flight(model_params):
+    """Time-ordered (t, message) from the plant, stamps T0 + t; and the true x_q by stamp."""
+    plant = Plant(parse_scenario(copy.deepcopy(SCENARIO)), model_params,
+                  load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"]))
+    sensors = SimulatedSensors.for_plant(plant, load_group(SensorParams, CONFIG / "estimators.yaml",
+                                                           "sensors", "sim_plant"))
+    pending = [(0.0, plant.initial.u_trim)] + [(t, np.array(u)) for t, u in COMMANDS]
+    for t, u in COMMANDS:
+        plant.send(np.array(u), t)
+    events, truth = [], {}
+    while plant.t < DURATION:
+        while pending and pending[0][0] <= plant.t + 1e-9:
+            t, u = pending.pop(0)
+            events.append((T0 + t, command_msg(T0 + t, u)))
+        for r in sensors.read_plant(plant):
+            t = T0 + r.t
+            if isinstance(r, ImuReading):
+                truth[t] = plant.x_q.copy()
+                events.append((t, imu_msg(t, r.quaternion_xyzw, r.omega)))
+            elif isinstance(r, AltitudeReading):
+                events.append((t, range_msg(t, r.range_m)))
+            else:
+                events.append((t, velocity_msg(t, r.v_body)))
+        assert plant.step() is None
+    return events, truth
+
+
+def imu_msg(t, q, omega, cov0=0.0):
+    msg = Imu()
+    msg.header.stamp, msg.header.frame_id = stamp(t), "ardrone_base_link"
+    o, w = msg.orientation, msg.angular_velocity
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    w.x, w.y, w.z = (float(v) for v in omega)
+    msg.linear_acceleration.z = 9.81
+    msg.orientation_covariance[0] = cov0
+    return msg
+
+
+def range_msg(t, r):
+    msg = Range(radiation_type=Range.ULTRASOUND, min_range=0.0, max_range=6.0, range=float(r))
+    msg.header.stamp, msg.header.frame_id = stamp(t), "ardrone_base_link"
+    return msg
+
+
+def velocity_msg(t, v):
+    msg = TwistStamped()
+    msg.header.stamp, msg.header.frame_id = stamp(t), "ardrone_base_link"
+    msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = (float(x) for x in v)
+    return msg
+
+
+def command_msg(t, u):
+    msg = TwistStamped()
+    msg.header.stamp = stamp(t)
+    tw = msg.twist
+    tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z = (float(x) for x in u)
+    return msg
+
+
+class Rig:
+    """The estimator (on sim time) and a probe node that plays the plant and the controller."""
+
+    def __init__(self, context):
+        self.node = QuadEstimatorNode(context=context,
+                                      parameter_overrides=[Parameter("use_sim_time", value=True)])
+        self.probe = Node("quad_probe", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+        self.states, self.diagnostics, self.logs = [], [], []
+        p = self.probe
+        p.create_subscription(Odometry, "/uav_landing/quad_state", self.states.append, SENSOR_QOS)
+        p.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, COMMAND_QOS)
+        p.create_subscription(Log, "/rosout", self.logs.append, 100)
+        self.clock_pub = p.create_publisher(Clock, "/clock", 10)
+        self.pubs = {"imu": p.create_publisher(Imu, "/ardrone/imu", SENSOR_QOS),
+                     "altitude": p.create_publisher(Range, "/ardrone/altitude", SENSOR_QOS),
+                     "velocity": p.create_publisher(TwistStamped, "/ardrone/velocity", SENSOR_QOS),
+                     "command": p.create_publisher(TwistStamped, "/uav_landing/command_applied", COMMAND_QOS)}
+        self.now = 0.0
+
+    def ready(self):
+        return self.spin_until(lambda: all(pub.get_subscription_count() > 0 for pub in self.pubs.values())
+                               and self.clock_pub.get_subscription_count() > 0
+                               and self.node.state_pub.get_subscription_count() > 0)
+
+    def spin_until(self, condition, timeout_s=2.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.002)
+            if condition():
+                return True
+        return False
+
+    def clock(self, t):
+        """Advance sim time to t and let the node see it."""
+        if t > self.now:
+            self.now = t
+            self.clock_pub.publish(Clock(clock=stamp(t)))
+            assert self.spin_until(lambda: self.node.get_clock().now().nanoseconds >= round(t * 1e9) - 1000)
+
+    def send(self, msg, stream=None):
+        """Publish one message (the clock at its stamp first) and spin until the node has taken it."""
+        if stream is None:
+            stream = {Imu: "imu", Range: "altitude"}.get(type(msg)) or (
+                "velocity" if msg.header.frame_id else "command")
+        self.clock(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+        before = self.node.received[stream]
+        self.pubs[stream].publish(msg)
+        assert self.spin_until(lambda: self.node.received[stream] > before)
+
+    def warnings(self, text):
+        return [log.msg for log in self.logs if log.level == Log.WARN and text in log.msg]
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.probe.destroy_node()
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
+@pytest.fixture
+def rig(context):
+    r = Rig(context)
+    assert r.ready()
+    yield r
+    r.close()
+
+
+def odometry(msg):
+    """(t, output_of-like vector [P, euler, v_body, omega], pose cov, twist cov) of an Odometry."""
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    euler = R_to_euler(Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix())
+    y = np.concatenate([[p.x, p.y, p.z], euler, [lin.x, lin.y, lin.z], [ang.x, ang.y, ang.z]])
+    t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    return t, y, np.array(msg.pose.covariance).reshape(6, 6), np.array(msg.twist.covariance).reshape(6, 6)
+
+
+def test_output_of_is_the_body_frame_twist():
+    x = np.zeros(12)
+    x[3:6] = [1.0, 0.0, 0.0]
+    x[8] = math.pi / 2  # yawed left: world +x is body -y
+    np.testing.assert_allclose(output_of(x)[6:9], [0.0, -1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(euler_to_R(x[6:9]).T @ euler_to_R(x[6:9]), np.eye(3), atol=1e-12)
+
+
+def test_simulated_flight_converges(rig, flight):
+    events, truth = flight
+    for _, msg in events:
+        rig.send(msg)
+    rig.clock(rig.now + 0.01)  # one last timer tick, predicted past the last IMU message
+    assert rig.spin_until(lambda: rig.states and odometry(rig.states[-1])[0] > max(truth))
+    assert rig.node.ukf is not None and not rig.node.malformed
+
+    errors = []
+    for msg in rig.states:
+        assert msg.header.frame_id == "odom" and msg.child_frame_id == "ardrone_base_link"
+        t, y, C_pose, C_twist = odometry(msg)
+        for C in (C_pose, C_twist):
+            np.testing.assert_allclose(C, C.T, rtol=0, atol=1e-12)
+            assert np.all(np.linalg.eigvalsh(C) > 0.0)
+        # compare with the truth of the nearest IMU sample at or before t, after 1 s
+        t_true = max((s for s in truth if s <= t + 1e-6), default=None)
+        if t_true is None or t_true < T0 + 1.0 or t - t_true > 0.011:
+            continue
+        e = y - output_of(truth[t_true])
+        e[3:6] = wrap(e[3:6])
+        assert np.all(np.degrees(np.abs(e[3:6])) < 3.0), (t, np.degrees(e[3:6]))
+        assert abs(e[2]) < 0.1, (t, e[2])  # height above the flat ground
+        # optical flow at 15 Hz, 6-12 cm/s: the filter's own velocity std is 6-9 cm/s, so single
+        # samples are held to 3 sigma of the published covariance, the mean error to 0.1 m/s
+        assert np.all(np.abs(e[6:9]) < 3.0 * np.sqrt(np.diag(C_twist)[:3])), (t, e[6:9])
+        errors.append(e)
+    assert len(errors) > 40  # 50 Hz over the last second
+    rms = np.sqrt(np.mean(np.array(errors) ** 2, axis=0))
+    assert np.all(rms[6:9] < 0.1) and np.all(np.degrees(rms[3:6]) < 1.5), rms
+    # the filter started with zero velocity; the truth flew at 0.3 m/s
+    assert np.linalg.norm(truth[min(truth)][3:6]) > 0.25
+
+    assert rig.spin_until(lambda: rig.diagnostics)
+    values = {kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}
+    assert values["started"] == "True" and "imu: " in values["accepted"] and "velocity: " in values["accepted"]
+    assert float(values["last_update_age_s"]) < 1.0
+
+
+def test_bad_messages_are_dropped_with_a_throttled_warning(rig):
+    t = T0
+    level = [0.0, 0.0, 0.0, 1.0]
+    bad_imu = [imu_msg(t + 0.01, [math.nan, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0]),
+               imu_msg(t + 0.01, [math.nan, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0]),  # twice: throttled
+               imu_msg(t + 0.01, [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+               imu_msg(t + 0.01, level, [0.0, math.inf, 0.0]),
+               imu_msg(t + 0.01, level, [0.0, 0.0, 0.0], cov0=-1.0),
+               imu_msg(0.0, level, [0.0, 0.0, 0.0])]
+    for msg in bad_imu:
+        rig.send(msg, "imu")
+    assert rig.node.ukf is None  # nothing started the filter
+    rig.send(range_msg(t + 0.02, 1.0))
+    rig.send(imu_msg(t + 0.03, level, [0.0, 0.0, 0.0]))
+    assert rig.node.ukf is not None and rig.node.ukf.state[2] == pytest.approx(1.0)
+    for msg in [range_msg(t + 0.04, math.nan), range_msg(t + 0.04, 7.5), range_msg(-1.0, 1.0)]:
+        rig.send(msg)
+    rig.send(velocity_msg(t + 0.05, [0.0, math.nan, 0.0]), "velocity")
+    rig.send(command_msg(t + 0.05, [math.nan, 0.0, 0.0, 0.0]), "command")
+    rig.send(velocity_msg(t - 0.5, [0.0, 0.0, 0.0]), "velocity")  # stale: the filter's own counter
+    assert rig.node.malformed == {"imu.nan": 3, "imu.quaternion": 1, "imu.no_orientation": 1, "imu.stamp": 1,
+                                  "altitude.invalid": 1, "altitude.out_of_range": 1, "altitude.stamp": 1,
+                                  "velocity.nan": 1, "command.nan": 1}
+    assert rig.node.ukf.dropped["velocity.stale"] == 1
+    assert rig.spin_until(lambda: rig.warnings("(imu)") and rig.warnings("zero norm")
+                          and rig.warnings("range nan") and rig.warnings("beyond"))
+    assert len(rig.warnings("non-finite orientation")) == 1  # the NaN and the inf share one key
+    # still alive: a good stream is fused and published
+    for i in range(1, 6):
+        rig.send(imu_msg(t + 0.03 + 0.01 * i, level, [0.0, 0.0, 0.0]))
+    assert rig.spin_until(lambda: rig.states)
+    assert np.all(np.isfinite(odometry(rig.states[-1])[1]))
+    rig.diagnostics.clear()
+    rig.clock(t + 1.5)  # the 1 Hz diagnostics
+    assert rig.spin_until(lambda: rig.diagnostics)
+    values = {kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}
+    assert "velocity.stale: 1" in values["dropped_by_filter"] and "imu.nan: 3" in values["dropped_malformed"]

@@ -1,0 +1,287 @@
+"""platform_estimator (UKF 2): marker poses + the quadrotor estimate -> the mobile robot's state and inputs.
+
+A thin wrapper over :class:`uav_landing.estimation.PlatformUKF`; the filter, its models and its
+gating (stale / NaN / numerically rejected updates) live there.
+
+- Marker poses: ``/uav_landing/marker_pose_cov`` (PoseWithCovarianceStamped, the detector's own
+  covariance, converted to the filter's right-perturbation convention) or, with
+  ``use_marker_covariance: false``, ``/uav_landing/marker_pose`` (PoseStamped, the configured
+  ``ukf.marker_*_std``). Both are C_p in the camera optical frame, stamped with the image time.
+- Quadrotor state: ``/uav_landing/quad_state`` (Odometry, pose in ``odom``, twist in the body
+  frame). The last ``QUAD_BUFFER`` states are kept and each marker pose is paired with the one
+  nearest to the image stamp (ideally it would be the quad state *at* the image stamp; at 100 Hz
+  the nearest one is within 5 ms of it). A marker pose without a quad state within
+  ``max_quad_state_gap_s`` of its stamp is dropped.
+- Initialisation: from the first marker pose with a quad state paired to it, the robot's pose is
+  ``robot_pose_from_marker`` (exact inversion of the measurement), v = omega = 0, P0 from
+  ``ukf.initial_std``; the filter's clock starts at that image stamp. Nothing is published
+  before. A change of any ``ukf.*`` / ``model.platform.*`` / ``model.camera.*`` parameter
+  rebuilds the models and re-initialises at the next marker pose.
+- Outputs at ``publish_rate_hz`` on the node clock's now (``robot_state(now)`` / ``inputs(now)``,
+  which predict without moving the filter): the robot keeps being published, with growing
+  covariance, through marker loss.
+
+Malformed inputs (NaN / inf, a zero-norm quaternion, a zero stamp or one more than
+``max_future_s`` ahead of the clock) are dropped with a throttled warning and counted in
+/diagnostics, never raised.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.time import Time
+from scipy.spatial.transform import Rotation
+
+from uav_landing.estimation import PlatformUKF
+from uav_landing.geometry import E_inv, R_to_euler, euler_to_R
+from uav_landing.models import CameraModel, PlatformGeometry
+from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, read_params, spin_node
+from uav_landing.params import CameraParams, PlatformEstimatorParams, PlatformParams, config_dir, read_ros_yaml
+
+NAME = "platform_estimator"
+UKF_PREFIX = "ukf."
+PLATFORM_PREFIX = "model.platform."
+CAMERA_PREFIX = "model.camera."
+WORLD_FRAME = "odom"
+ROBOT_FRAME = "pioneer/base_link"
+QUAD_BUFFER = 50  # quad states kept for pairing: 0.5 s at 100 Hz
+_POSE = [0, 1, 2, 6, 7, 8]  # P and euler in x_q / x_m
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def rotation_of(q) -> np.ndarray | str:
+    """R of a geometry_msgs/Quaternion, normalised, or why it is unusable."""
+    v = np.array([q.x, q.y, q.z, q.w], dtype=float)
+    n = np.linalg.norm(v)
+    if not np.all(np.isfinite(v)):
+        return "non-finite quaternion"
+    if n < 1e-6:
+        return "zero-norm quaternion"
+    return Rotation.from_quat(v / n).as_matrix()
+
+
+def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
+    q = Rotation.from_matrix(R).as_quat()
+    return tuple(float(v) for v in (-q if q[3] < 0 else q))
+
+
+def euler_from_world_rotvec(euler: np.ndarray) -> np.ndarray:
+    """J with d euler = J delta for a small world-frame rotation exp([delta]x) R (ROS pose covariance's)."""
+    return E_inv(euler) @ euler_to_R(euler).T
+
+
+class PlatformEstimatorNode(Node):
+    """Publishes /uav_landing/platform_state and /uav_landing/platform_input (module docstring)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NAME, **kwargs)
+        est = read_ros_yaml(config_dir() / "estimators.yaml", NAME)
+        model = read_ros_yaml(config_dir() / "ardrone_pioneer.yaml", NAME).get("model", {})
+        declare_from_schema(self, PlatformEstimatorParams, UKF_PREFIX, est.get("ukf", {}))
+        declare_from_schema(self, PlatformParams, PLATFORM_PREFIX, model.get("platform", {}))
+        declare_from_schema(self, CameraParams, CAMERA_PREFIX, model.get("camera", {}))
+        d = self.declare_parameter
+        d("use_marker_covariance", True, ParameterDescriptor(
+            read_only=True, description="subscribe /uav_landing/marker_pose_cov and fuse its covariance; "
+                                        "false: /uav_landing/marker_pose with the configured stds"))
+        d("publish_rate_hz", 25.0, ParameterDescriptor(read_only=True, description="output rate [Hz]"))
+        d("max_quad_state_gap_s", 0.2, ParameterDescriptor(
+            description="[s] a marker pose is fused only with a quad state stamped this close to it"))
+        d("max_future_s", 1.0, ParameterDescriptor(
+            description="[s] stamps further ahead of the node clock are malformed"))
+        self.warner = ThrottledWarner(self.get_logger().warning)
+        self.ukf: PlatformUKF | None = None
+        self._build_models()
+        self._quad: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=QUAD_BUFFER)
+        self.markers = 0
+        self.rejected: dict[str, int] = {}  # by the node (malformed, no quad state), before the filter
+        self._last_marker: Time | None = None
+
+        self.state_pub = self.create_publisher(Odometry, "/uav_landing/platform_state", COMMAND_QOS)
+        self.input_pub = self.create_publisher(TwistStamped, "/uav_landing/platform_input", COMMAND_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        if self.get_parameter("use_marker_covariance").value:
+            self.create_subscription(PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov",
+                                     self._on_marker_cov, SENSOR_QOS)
+        else:
+            self.create_subscription(PoseStamped, "/uav_landing/marker_pose", self._on_marker, SENSOR_QOS)
+        self.create_subscription(Odometry, "/uav_landing/quad_state", self._on_quad_state, SENSOR_QOS)
+        self.create_timer(1.0 / float(self.get_parameter("publish_rate_hz").value), self._publish)
+        self.create_timer(1.0, self._diagnose)
+        self.add_post_set_parameters_callback(self._on_params_set)
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _build_models(self) -> None:
+        self.params: PlatformEstimatorParams = read_params(self, PlatformEstimatorParams, UKF_PREFIX)
+        self.geometry = PlatformGeometry.from_params(read_params(self, PlatformParams, PLATFORM_PREFIX))
+        self.camera = CameraModel(read_params(self, CameraParams, CAMERA_PREFIX))
+        # A throw-away filter for robot_pose_from_marker (it needs only the models).
+        self._init_helper = PlatformUKF(self.geometry, self.camera, self.params, np.zeros(8))
+
+    def _on_params_set(self, params) -> None:
+        if any(p.name.startswith((UKF_PREFIX, PLATFORM_PREFIX, CAMERA_PREFIX)) for p in params):
+            self._build_models()  # validated already by the schema's on-set callback
+            self.ukf = None
+            self.get_logger().info("parameters changed: re-initialising at the next marker pose")
+
+    # -- inputs -----------------------------------------------------------------------------
+
+    def _reject(self, key: str, message: str) -> None:
+        self.rejected[key] = self.rejected.get(key, 0) + 1
+        self.warner.warn(key, message)
+
+    def _stamp_problem(self, t: float) -> str | None:
+        if not math.isfinite(t) or t <= 0.0:
+            return f"zero or invalid stamp {t}"
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if t > now + float(self.get_parameter("max_future_s").value):
+            return f"stamp {t:.3f} is {t - now:.3f} s ahead of the clock"
+        return None
+
+    def _on_quad_state(self, msg: Odometry) -> None:
+        t = stamp_s(msg.header.stamp)
+        problem = self._stamp_problem(t)
+        if problem:
+            self._reject("quad_state.stamp", f"dropped a quad state: {problem}")
+            return
+        p, v, w = msg.pose.pose.position, msg.twist.twist.linear, msg.twist.twist.angular
+        R = rotation_of(msg.pose.pose.orientation)
+        if isinstance(R, str):
+            self._reject("quad_state.quaternion", f"dropped a quad state: {R}")
+            return
+        euler = R_to_euler(R)
+        # x_q = [P, V (world), euler, omega (body)]; the Odometry twist is in the body frame.
+        x_q = np.concatenate([[p.x, p.y, p.z], R @ np.array([v.x, v.y, v.z]), euler, [w.x, w.y, w.z]])
+        C = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
+        T = np.eye(6)
+        T[3:, 3:] = euler_from_world_rotvec(euler)
+        P_q = np.zeros((12, 12))
+        P_q[np.ix_(_POSE, _POSE)] = T @ C @ T.T
+        # (the twist covariance is not used by the filter: only position and attitude enter)
+        if not (np.all(np.isfinite(x_q)) and np.all(np.isfinite(P_q))):
+            self._reject("quad_state.nan", "dropped a quad state with a NaN or infinite field")
+            return
+        self._quad.append((t, x_q, P_q))
+
+    def _quad_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The buffered quad state nearest to t, if within max_quad_state_gap_s."""
+        if not self._quad:
+            return None
+        tq, x_q, P_q = min(self._quad, key=lambda e: abs(e[0] - t))
+        if abs(tq - t) > float(self.get_parameter("max_quad_state_gap_s").value):
+            return None
+        return x_q, P_q
+
+    def _on_marker_cov(self, msg: PoseWithCovarianceStamped) -> None:
+        self._fuse(msg.header, msg.pose.pose, np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6))
+
+    def _on_marker(self, msg: PoseStamped) -> None:
+        self._fuse(msg.header, msg.pose, None)
+
+    def _fuse(self, header, pose, cov: np.ndarray | None) -> None:
+        self.markers += 1
+        t = stamp_s(header.stamp)
+        problem = self._stamp_problem(t)
+        if problem:
+            self._reject("marker.stamp", f"dropped a marker pose: {problem}")
+            return
+        R_cp = rotation_of(pose.orientation)
+        if isinstance(R_cp, str):
+            self._reject("marker.quaternion", f"dropped a marker pose: {R_cp}")
+            return
+        P_pc = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=float)
+        if not np.all(np.isfinite(P_pc)) or (cov is not None and not np.all(np.isfinite(cov))):
+            self._reject("marker.nan", "dropped a marker pose with a NaN or infinite field")
+            return
+        R_marker = None
+        if cov is not None and np.all(np.diag(cov) > 0.0):
+            # The detector's rotation error is a left perturbation in the optical frame; the filter
+            # wants it on the right, in C_p's axes (MarkerObservation.covariance_local).
+            T = np.eye(6)
+            T[3:, 3:] = R_cp.T
+            R_marker = T @ cov @ T.T
+        quad = self._quad_at(t)
+        if quad is None:
+            self._reject("marker.no_quad_state", f"dropped a marker pose at {t:.3f}: no quad state near its stamp")
+            return
+        x_q, P_q = quad
+        if self.ukf is None:
+            P_m, euler_m = self._init_helper.robot_pose_from_marker(P_pc, R_cp, x_q)
+            self.ukf = PlatformUKF(self.geometry, self.camera, self.params,
+                                   np.concatenate([P_m, euler_m, [0.0, 0.0]]), t0=t)
+            self.ukf.P_q_position = P_q[0:3, 0:3].copy()
+            self.get_logger().info(f"initialised from a marker pose at {t:.3f}: robot at {np.round(P_m, 3).tolist()}")
+        if self.ukf.update_marker(t, P_pc, R_cp, x_q, P_q, R_marker):
+            self._last_marker = self.get_clock().now()
+        else:
+            reasons = ", ".join(f"{k}: {n}" for k, n in sorted(self.ukf.dropped.items()))
+            self.warner.warn("marker.filter", f"the filter dropped a marker pose at {t:.3f} (so far {reasons})")
+
+    # -- outputs ----------------------------------------------------------------------------
+
+    def _publish(self) -> None:
+        if self.ukf is None:
+            return
+        now = self.get_clock().now()
+        t = now.nanoseconds * 1e-9
+        x_m, P_x = self.ukf.robot_state(t)
+        u, P_u = self.ukf.inputs(t)
+        R_m = euler_to_R(x_m[6:9])
+        odom = Odometry()
+        odom.header.stamp = now.to_msg()
+        odom.header.frame_id = WORLD_FRAME
+        odom.child_frame_id = ROBOT_FRAME
+        pp = odom.pose.pose
+        pp.position.x, pp.position.y, pp.position.z = (float(v) for v in x_m[0:3])
+        pp.orientation.x, pp.orientation.y, pp.orientation.z, pp.orientation.w = quaternion_xyzw(R_m)
+        J = np.eye(6)
+        J[3:, 3:] = np.linalg.inv(euler_from_world_rotvec(x_m[6:9]))  # euler -> world rotation vector
+        odom.pose.covariance = [float(v) for v in (J @ P_x[np.ix_(_POSE, _POSE)] @ J.T).ravel()]
+        # Twist in the child frame: the unicycle's v along x and omega about z, the filter's inputs.
+        tw = odom.twist.twist
+        tw.linear.x, tw.angular.z = float(u[0]), float(u[1])
+        C = np.zeros((6, 6))
+        C[np.ix_([0, 5], [0, 5])] = P_u
+        odom.twist.covariance = [float(v) for v in C.ravel()]
+        self.state_pub.publish(odom)
+        cmd = TwistStamped()
+        cmd.header.stamp = odom.header.stamp
+        cmd.header.frame_id = ROBOT_FRAME
+        cmd.twist.linear.x, cmd.twist.angular.z = float(u[0]), float(u[1])
+        self.input_pub.publish(cmd)
+
+    def _diagnose(self) -> None:
+        age = (math.nan if self._last_marker is None
+               else (self.get_clock().now() - self._last_marker).nanoseconds * 1e-9)
+        status = DiagnosticStatus(name=f"{NAME}: UKF 2", hardware_id="pioneer")
+        ok = self.ukf is not None and age < 1.0
+        status.level = DiagnosticStatus.OK if ok else DiagnosticStatus.WARN
+        status.message = ("ok" if ok else "not initialised (no marker pose with a quad state yet)"
+                          if self.ukf is None else "coasting: no recent marker pose")
+        dropped = dict(self.rejected)
+        if self.ukf is not None:
+            dropped.update({f"filter.{k}": n for k, n in self.ukf.dropped.items()})
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("initialised", self.ukf is not None), ("markers_received", self.markers),
+            ("markers_accepted", 0 if self.ukf is None else self.ukf.accepted["marker"]),
+            ("dropped", ", ".join(f"{k}: {n}" for k, n in sorted(dropped.items()))),
+            ("last_marker_age_s", f"{age:.3f}"), ("quad_states_buffered", len(self._quad)))]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(array)
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(PlatformEstimatorNode, args)

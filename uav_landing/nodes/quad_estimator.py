@@ -1,0 +1,259 @@
+"""quad_estimator (UKF 1): the drone's sensors -> /uav_landing/quad_state, a thin wrapper over QuadUKF.
+
+Message stamps drive the filter (``header.stamp``), the node clock (``use_sim_time`` follows
+``/clock``) only the publishing timer, so the node runs the same on hardware, the sim or a bag.
+
+- Start: on the first well-formed IMU message: attitude and body rates from it, position
+  (0, 0, h) with h the last altitude range received before it (0 if none), zero velocity, P0
+  from ``ukf.initial_std``; the command is the last ``command_applied`` seen, else all-zero
+  (the drone's hover). Velocity messages before the start are not fused.
+- Altitude: fused as the vertical range to a level floor at ``altitude.surface_height_m``
+  (the ground, z = 0 in ``odom``). Over the platform this is wrong: the sonar then sees the
+  platform (the paper ignores the altimeter there); ranges beyond ``altitude.max_range_m`` (or
+  the message's own ``max_range``) are ignored.
+- IMU: orientation and body rates are fused; the specific force is not (QuadUKF's choice), so
+  its fields are not checked. A message whose orientation covariance starts with -1 (REP 145:
+  no orientation) is dropped.
+- Output: ``nav_msgs/Odometry`` at ``publish_rate_hz`` on a node-clock timer, the filter
+  predicted to the clock's now *without moving it* (``QuadUKF.transform``), at most
+  ``max_prediction_s`` ahead; further ahead (a clock far ahead of the stamps) or behind it, the
+  filter's own state at its own time is published. Stamp = the time the state is for.
+  ``pose`` = position and orientation in ``odom``; ``twist`` is in the child frame
+  ``ardrone_base_link`` as ROS wants it: body-frame velocity R^T V and body rates. Covariances
+  are the unscented transform of the 12x12 filter covariance into the two 6x6 blocks; the
+  rotation part of the pose covariance is the ZYX Euler-angle covariance (roll, pitch, yaw),
+  an approximation of the rotation-vector covariance (exact at small angles, level flight).
+- Malformed messages (NaN/inf fields, zero or negative stamps, zero-norm quaternion) are dropped
+  with a throttled warning and counted; the filter's own drop counters (stale, nan, rejected)
+  go to ``/diagnostics`` at 1 Hz with the accepted counts and the age of the last update.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.node import Node
+from rclpy.time import Time
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import Imu, Range
+
+from uav_landing.estimation import QuadUKF
+from uav_landing.geometry import R_to_euler, euler_to_R
+from uav_landing.models import QuadrotorModel
+from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, spin_node
+from uav_landing.params import (LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
+                                read_ros_yaml)
+
+NAME = "quad_estimator"
+UKF_PREFIX = "ukf."
+FRAME_ID = "odom"
+CHILD_FRAME_ID = "ardrone_base_link"
+POSE_IDX = [0, 1, 2, 6, 7, 8]  # x y z roll pitch yaw in x_q
+
+
+def stamp_seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def output_of(x: np.ndarray) -> np.ndarray:
+    """[P, euler, R^T V, omega]: what the Odometry carries, from a state x_q."""
+    return np.concatenate([x[0:3], x[6:9], euler_to_R(x[6:9]).T @ x[3:6], x[9:12]])
+
+
+def _finite(*values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def _double(desc: str, lo: float, hi: float) -> ParameterDescriptor:
+    return ParameterDescriptor(description=desc, read_only=True,
+                               floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+
+
+class QuadEstimatorNode(Node):
+    """Fuses /ardrone/imu, /ardrone/altitude, /ardrone/velocity and the applied command."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NAME, **kwargs)
+        est = read_ros_yaml(config_dir() / "estimators.yaml", NAME).get("ukf", {})
+        model = read_ros_yaml(config_dir() / "ardrone_pioneer.yaml", NAME).get("model", {})
+        # Read-only: the filter is built once (a change would need a restart anyway).
+        self.params: QuadEstimatorParams = declare_from_schema(self, QuadEstimatorParams, UKF_PREFIX, est, ["ukf"])
+        body = declare_from_schema(self, QuadrotorParams, "model.quadrotor.", model.get("quadrotor", {}), ["model"])
+        gains = declare_from_schema(self, LowLevelGains, "model.low_level.", model.get("low_level", {}), ["model"])
+        # The model's dt/integrator are unused: QuadUKF integrates with its own max_step_s.
+        self.model = QuadrotorModel(body, gains, 0.08, "rk2", 1)
+        self.declare_parameter("altitude.surface_height_m", 0.0, _double(
+            "[m] height in odom of the level surface the altimeter is assumed to see (the ground); "
+            "wrong over the platform", -100.0, 100.0))
+        self.declare_parameter("altitude.max_range_m", 6.0, _double(
+            "[m] altitude ranges beyond this are ignored", 0.1, 100.0))
+        self.declare_parameter("publish_rate_hz", 50.0, _double("[Hz] rate of /uav_landing/quad_state", 1.0, 500.0))
+        self.declare_parameter("max_prediction_s", 0.2, _double(
+            "[s] the published state is predicted at most this far past the last measurement", 0.0, 5.0))
+        g = self.get_parameter
+        self.surface_height = g("altitude.surface_height_m").value
+        self.max_range = g("altitude.max_range_m").value
+        self.max_prediction = g("max_prediction_s").value
+
+        self.warner = ThrottledWarner(self.get_logger().warning)
+        self.ukf: QuadUKF | None = None
+        self.malformed: Counter[str] = Counter()  # node-side drops by "<stream>.<reason>"
+        self.received: Counter[str] = Counter()
+        self._last_range: float | None = None
+        self._last_command: tuple[float, np.ndarray] | None = None
+        self._last_update: Time | None = None  # node clock at the last accepted measurement
+
+        self.state_pub = self.create_publisher(Odometry, "/uav_landing/quad_state", SENSOR_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        self.create_subscription(Imu, "/ardrone/imu", self._on_imu, SENSOR_QOS)
+        self.create_subscription(Range, "/ardrone/altitude", self._on_altitude, SENSOR_QOS)
+        self.create_subscription(TwistStamped, "/ardrone/velocity", self._on_velocity, SENSOR_QOS)
+        self.create_subscription(TwistStamped, "/uav_landing/command_applied", self._on_command, COMMAND_QOS)
+        self.create_timer(1.0 / g("publish_rate_hz").value, self._publish)
+        self.create_timer(1.0, self._diagnose)
+
+    # -- input checks ------------------------------------------------------------------------
+    def _drop(self, stream: str, reason: str, detail: str) -> None:
+        key = f"{stream}.{reason}"
+        self.malformed[key] += 1
+        self.warner.warn(key, f"dropped a message ({stream}): {detail}")
+
+    def _stamp(self, stream: str, header) -> float | None:
+        t = stamp_seconds(header.stamp)
+        if header.stamp.sec < 0 or t <= 0.0:
+            self._drop(stream, "stamp", f"stamp {header.stamp.sec}.{header.stamp.nanosec:09d} is not positive")
+            return None
+        return t
+
+    def _accepted(self, ok: bool) -> None:
+        if ok:
+            self._last_update = self.get_clock().now()
+
+    # -- callbacks ---------------------------------------------------------------------------
+    def _on_imu(self, msg: Imu) -> None:
+        self.received["imu"] += 1
+        t = self._stamp("imu", msg.header)
+        if t is None:
+            return
+        o, w = msg.orientation, msg.angular_velocity
+        q = np.array([o.x, o.y, o.z, o.w])
+        omega = np.array([w.x, w.y, w.z])
+        if not _finite(*q, *omega):
+            return self._drop("imu", "nan", "non-finite orientation or angular velocity")
+        if msg.orientation_covariance[0] == -1.0:
+            return self._drop("imu", "no_orientation", "orientation_covariance[0] = -1 (no orientation)")
+        n = float(np.linalg.norm(q))
+        if n < 1e-6:
+            return self._drop("imu", "quaternion", "orientation quaternion of zero norm")
+        R = Rotation.from_quat(q / n).as_matrix()
+        if self.ukf is None:
+            self._start(t, R, omega)
+            return
+        self._accepted(self.ukf.update_imu(t, R, omega))
+
+    def _start(self, t: float, R: np.ndarray, omega: np.ndarray) -> None:
+        h = self.surface_height + (self._last_range or 0.0)
+        x0 = np.concatenate([[0.0, 0.0, h], np.zeros(3), R_to_euler(R), omega])
+        u0 = None if self._last_command is None else self._last_command[1]
+        self.ukf = QuadUKF(self.model, self.params, x0, t0=t, u0=u0)
+        self._last_update = self.get_clock().now()
+        self.get_logger().info(f"filter started at t = {t:.3f} s, height {h:.2f} m")
+
+    def _on_altitude(self, msg: Range) -> None:
+        self.received["altitude"] += 1
+        t = self._stamp("altitude", msg.header)
+        if t is None:
+            return
+        r = msg.range
+        if not math.isfinite(r) or r < 0.0:
+            # +inf is REP 117's "no return": not malformed, but nothing to fuse either.
+            return self._drop("altitude", "invalid", f"range {r}")
+        limit = min(self.max_range, msg.max_range) if msg.max_range > 0.0 else self.max_range
+        if r > limit:
+            return self._drop("altitude", "out_of_range", f"range {r:.2f} m beyond {limit:.2f} m")
+        if self.ukf is None:
+            self._last_range = r
+            return
+        self._accepted(self.ukf.update_altitude(t, r, self.surface_height))
+
+    def _on_velocity(self, msg: TwistStamped) -> None:
+        self.received["velocity"] += 1
+        t = self._stamp("velocity", msg.header)
+        if t is None:
+            return
+        v = msg.twist.linear
+        if not _finite(v.x, v.y, v.z):
+            return self._drop("velocity", "nan", "non-finite velocity")
+        if self.ukf is not None:
+            self._accepted(self.ukf.update_velocity(t, [v.x, v.y, v.z]))
+
+    def _on_command(self, msg: TwistStamped) -> None:
+        self.received["command"] += 1
+        t = self._stamp("command", msg.header)
+        if t is None:
+            return
+        tw = msg.twist
+        u = np.array([tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z])
+        if not _finite(*u):
+            return self._drop("command", "nan", "non-finite command")
+        self._last_command = (t, u)
+        if self.ukf is not None:
+            self.ukf.set_command(t, u)
+
+    # -- output ------------------------------------------------------------------------------
+    def _publish(self) -> None:
+        ukf = self.ukf
+        if ukf is None:
+            return
+        now = self.get_clock().now().nanoseconds * 1e-9
+        ahead = now - ukf.t
+        t = now if 0.0 < ahead <= self.max_prediction else ukf.t
+        if ahead > self.max_prediction and self._last_update is not None:
+            self.warner.warn("stale", f"no measurement for {ahead:.2f} s of node clock: publishing the "
+                             f"filter's state at its own time (use_sim_time mismatch or sensors down?)")
+        y, C = ukf.transform(output_of, angles=(3, 4, 5), t=t if t > ukf.t else None)
+        C = 0.5 * (C + C.T)
+        msg = Odometry()
+        msg.header.frame_id, msg.child_frame_id = FRAME_ID, CHILD_FRAME_ID
+        msg.header.stamp = Time(nanoseconds=int(round(t * 1e9))).to_msg()
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        p.x, p.y, p.z = (float(v) for v in y[0:3])
+        q = Rotation.from_matrix(euler_to_R(y[3:6])).as_quat()
+        o.x, o.y, o.z, o.w = (float(v) for v in (-q if q[3] < 0 else q))
+        lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+        lin.x, lin.y, lin.z = (float(v) for v in y[6:9])
+        ang.x, ang.y, ang.z = (float(v) for v in y[9:12])
+        msg.pose.covariance = [float(v) for v in C[0:6, 0:6].ravel()]
+        msg.twist.covariance = [float(v) for v in C[6:12, 6:12].ravel()]
+        self.state_pub.publish(msg)
+
+    def _diagnose(self) -> None:
+        ukf = self.ukf
+        now = self.get_clock().now()
+        age = math.nan if self._last_update is None else (now - self._last_update).nanoseconds * 1e-9
+        status = DiagnosticStatus(name=f"{NAME}: UKF 1", hardware_id="ardrone")
+        if ukf is None:
+            status.level, status.message = DiagnosticStatus.WARN, "waiting for the first IMU message"
+        elif not age <= 0.5:
+            status.level, status.message = DiagnosticStatus.WARN, f"no measurement fused for {age:.2f} s"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "ok"
+        fmt = lambda c: ", ".join(f"{k}: {n}" for k, n in sorted(c.items()))  # noqa: E731
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("started", ukf is not None), ("received", fmt(self.received)),
+            ("accepted", fmt(ukf.accepted) if ukf else ""), ("dropped_by_filter", fmt(ukf.dropped) if ukf else ""),
+            ("dropped_malformed", fmt(self.malformed)), ("last_update_age_s", f"{age:.3f}"),
+            ("filter_time_s", f"{ukf.t:.3f}" if ukf else "nan"))]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = now.to_msg()
+        self.diag_pub.publish(array)
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(QuadEstimatorNode, args)
