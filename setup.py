@@ -15,6 +15,8 @@ CONSOLE_SCRIPTS: list[str] = [
     "marker_detector = uav_landing.nodes.marker_detector:main",
     "quad_estimator = uav_landing.nodes.quad_estimator:main",
     "platform_estimator = uav_landing.nodes.platform_estimator:main",
+    "sim_plant = uav_landing.nodes.sim_plant:main",
+    "nmpc_controller = uav_landing.nodes.nmpc_controller:main",
 ]
 
 setup(

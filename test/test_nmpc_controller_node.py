@@ -1,0 +1,204 @@
+"""nmpc_controller in-process: fake estimates of the paper's geometry in, commands and status out.
+
+Sim time (the probe publishes /clock), solvers interpreted (mpc.solver.jit := false).
+"""
+
+import math
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Int32, String
+from std_srvs.srv import Trigger
+
+from test_nmpc import paper_like_start
+from uav_landing.geometry import euler_to_R
+from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
+from uav_landing.nodes.nmpc_controller import NmpcControllerNode, platform_state_of, quad_state_of
+from uav_landing.nodes.platform_estimator import quaternion_xyzw
+
+T0 = 50.0
+
+
+def set_stamp(stamp, t):
+    stamp.sec, stamp.nanosec = divmod(round(t * 1e9), 1_000_000_000)
+
+
+def odom(t, x):
+    """An Odometry of a 12-state (pose in odom, twist in the body frame)."""
+    msg = Odometry()
+    set_stamp(msg.header.stamp, t)
+    R = euler_to_R(x[6:9])
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z = (float(v) for v in x[0:3])
+    o.x, o.y, o.z, o.w = quaternion_xyzw(R)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z = (float(v) for v in R.T @ x[3:6])
+    ang.x, ang.y, ang.z = (float(v) for v in x[9:12])
+    return msg
+
+
+def platform_msgs(t, x_m, u_m):
+    s = odom(t, x_m)
+    s.twist.twist.linear.x, s.twist.twist.linear.y, s.twist.twist.linear.z = float(u_m[0]), 0.0, 0.0
+    s.twist.twist.angular.x, s.twist.twist.angular.y, s.twist.twist.angular.z = 0.0, 0.0, float(u_m[1])
+    i = TwistStamped()
+    set_stamp(i.header.stamp, t)
+    i.twist.linear.x, i.twist.angular.z = float(u_m[0]), float(u_m[1])
+    return s, i
+
+
+class Rig:
+    def __init__(self, context):
+        self.node = NmpcControllerNode(context=context, parameter_overrides=[
+            Parameter("use_sim_time", Parameter.Type.BOOL, True),
+            Parameter("mpc.solver.jit", Parameter.Type.BOOL, False)])
+        self.probe = p = Node("nmpc_probe", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(p)
+        self.cmds, self.status, self.horizon, self.plans, self.diags = [], [], [], [], []
+        p.create_subscription(TwistStamped, "/uav_landing/command", self.cmds.append, COMMAND_QOS)
+        p.create_subscription(String, "/uav_landing/status", lambda m: self.status.append(m.data), COMMAND_QOS)
+        p.create_subscription(Int32, "/uav_landing/horizon", lambda m: self.horizon.append(m.data), COMMAND_QOS)
+        p.create_subscription(Path, "/uav_landing/plan", self.plans.append, COMMAND_QOS)
+        p.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, COMMAND_QOS)
+        self.clock_pub = p.create_publisher(Clock, "/clock", 10)
+        self.quad_pub = p.create_publisher(Odometry, "/uav_landing/quad_state", SENSOR_QOS)
+        self.plat_pub = p.create_publisher(Odometry, "/uav_landing/platform_state", COMMAND_QOS)
+        self.input_pub = p.create_publisher(TwistStamped, "/uav_landing/platform_input", COMMAND_QOS)
+        self.start = p.create_client(Trigger, "/nmpc_controller/start")
+        self.abort = p.create_client(Trigger, "/nmpc_controller/abort")
+        self.t = T0
+        x_q, x_m, u_m = paper_like_start(self.node.controller)
+        self.x_q, self.x_m, self.u_m = x_q, x_m, u_m
+        assert self.spin_until(lambda: all(pub.get_subscription_count() > 0 for pub in (
+            self.clock_pub, self.quad_pub, self.plat_pub, self.input_pub)) and self.start.service_is_ready()
+            and self.node.cmd_pub.get_subscription_count() > 0 and self.node.status_pub.get_subscription_count() > 0)
+        self.set_time(T0)
+
+    def spin_until(self, condition, timeout_s=3.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.002)
+            if condition():
+                return True
+        return False
+
+    def set_time(self, t):
+        self.t = t
+        msg = Clock()
+        set_stamp(msg.clock, t)
+        self.clock_pub.publish(msg)
+        assert self.spin_until(lambda: self.node.get_clock().now().nanoseconds >= round(t * 1e9))
+
+    def publish_estimates(self, quad=None):
+        n = dict(self.node.dropped), {s: v[0] for s, v in self.node.est.items()}
+        self.quad_pub.publish(quad or odom(self.t, self.x_q))
+        s, i = platform_msgs(self.t, self.x_m, self.u_m)
+        self.plat_pub.publish(s)
+        self.input_pub.publish(i)
+        # each stream either stored (stamp = now) or dropped
+        assert self.spin_until(lambda: all(
+            self.node.dropped[k] > n[0][k] or (k in self.node.est and self.node.est[k][0] >= self.t - 1e-9)
+            for k in ("quad_state", "platform_state", "platform_input")))
+
+    def periods(self, k, estimates=True):
+        """k control periods of sim time, with fresh estimates at each unless told otherwise."""
+        dt = self.node.model.dt
+        for _ in range(k):
+            if estimates:
+                self.publish_estimates()
+            n = len(self.status)
+            self.set_time(self.t + dt)
+            assert self.spin_until(lambda: len(self.status) > n and len(self.cmds) > 0)
+
+    def call(self, client):
+        future = client.call_async(Trigger.Request())
+        assert self.spin_until(future.done, timeout_s=10.0)
+        return future.result()
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
+@pytest.fixture
+def rig(context):
+    r = Rig(context)
+    yield r
+    r.executor.shutdown()
+    r.node.destroy_node()
+    r.probe.destroy_node()
+
+
+def cmd_vector(msg):
+    t = msg.twist
+    return np.array([t.linear.z, t.angular.x, t.angular.y, t.angular.z])
+
+
+def test_conversions_round_trip(rig):
+    x_q = rig.x_q.copy()
+    x_q[6:12] = [0.05, -0.1, 0.3, 0.01, 0.02, -0.03]
+    x_q[3:6] = [0.3, -0.1, 0.05]
+    assert np.allclose(quad_state_of(odom(1.0, x_q)), x_q, atol=1e-9)
+    s, _ = platform_msgs(1.0, rig.x_m, rig.u_m)
+    assert np.allclose(platform_state_of(s), rig.x_m, atol=1e-9)
+
+
+def test_start_refused_without_estimates_then_flies(rig):
+    assert rig.node.get_parameter("mpc.solver.jit").value is False
+    rig.periods(2, estimates=False)
+    assert rig.status[-1] == "IDLE" and np.all(cmd_vector(rig.cmds[-1]) == 0.0)
+    assert "missing" in rig.diags[-1].status[0].message
+    res = rig.call(rig.start)
+    assert not res.success and "missing" in res.message
+    rig.publish_estimates()
+    res = rig.call(rig.start)
+    assert res.success, res.message
+    rig.periods(4)
+    assert rig.status[-1] in ("APPROACH", "LANDING")
+    u = cmd_vector(rig.cmds[-1])
+    bounds = rig.node.controller.u_B
+    assert np.any(u != 0.0) and np.all(np.abs(u) <= bounds + 1e-9)
+    assert 1 <= rig.horizon[-1] <= rig.node.K_max and len(rig.plans[-1].poses) == rig.horizon[-1] + 1
+    assert rig.plans[-1].header.frame_id == "odom"
+    # estimates stop: hover, with the reason, still in flight
+    rig.periods(6, estimates=False)
+    assert np.all(cmd_vector(rig.cmds[-1]) == 0.0)
+    assert "stale" in rig.diags[-1].status[0].message and rig.status[-1] in ("APPROACH", "LANDING")
+    # abort
+    res = rig.call(rig.abort)
+    assert res.success
+    rig.periods(2)
+    assert rig.status[-1] == "ABORT" and np.all(cmd_vector(rig.cmds[-1]) == 0.0)
+
+
+def test_nan_estimate_is_dropped(rig):
+    bad = odom(rig.t, rig.x_q)
+    bad.pose.pose.position.x = math.nan
+    rig.publish_estimates(quad=bad)
+    assert rig.node.dropped["quad_state"] == 1 and "quad_state" not in rig.node.est
+    res = rig.call(rig.start)
+    assert not res.success and "quad_state missing" in res.message
+    rig.publish_estimates()
+    assert rig.call(rig.start).success
+    rig.periods(2)
+    bad = odom(rig.t, rig.x_q)
+    bad.twist.twist.angular.y = math.inf
+    rig.publish_estimates(quad=bad)
+    assert rig.node.dropped["quad_state"] == 2 and np.all(np.isfinite(rig.node.est["quad_state"][1]))
+    rig.periods(2)
+    assert rig.status[-1] in ("APPROACH", "LANDING")

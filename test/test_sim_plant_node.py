@@ -1,0 +1,215 @@
+"""sim_plant in-process: /clock, sensors, cmd_vel signs through the driver convention, reset, lockstep, outcome."""
+
+import copy
+import json
+import time
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import CameraInfo, Image, Imu
+from std_msgs.msg import Empty, String
+
+from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
+from uav_landing.nodes.sim_plant import SimPlant
+
+FLAT = {
+    "name": "test", "duration_s": 20.0, "seed": 0,
+    "ground": {"slope_deg": 0.0, "slope_heading_deg": 0.0},
+    "platform": {"size_m": [1.0, 0.7], "tilt_deg": 0.0, "tilt_axis": "pitch", "offset_m": [0.0, 0.0, 0.45],
+                 "marker": {"dictionary": "DICT_4X4_50", "id": 0, "size_m": 0.3}},
+    "robot": {"trajectory": [{"v_mps": 0.0, "omega_radps": 0.0, "duration_s": 1.0}]},
+    "quad": {"start_relative_m": [0.0, 0.0, 3.0], "start_velocity_mps": [0.0, 0.0, 0.0], "start_yaw_deg": 0.0},
+    "disturbances": {"wind_mps": [0.0, 0.0, 0.0], "sensor_noise": "none"},
+}
+
+
+def scenario_file(tmp_path, **quad):
+    doc = copy.deepcopy(FLAT)
+    doc["quad"].update(quad)
+    path = tmp_path / f"scenario_{len(list(tmp_path.glob('scenario_*.yaml')))}.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return str(path)
+
+
+class Rig:
+    def __init__(self, context, overrides):
+        self.sim = SimPlant(context=context, parameter_overrides=overrides)
+        self.probe = Node("sim_probe", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.sim)
+        self.executor.add_node(self.probe)
+        self.got = {k: [] for k in ("clock", "imu", "quad", "outcome", "image", "info")}
+        p = self.probe
+        for kind, topic, qos in ((Clock, "/clock", COMMAND_QOS), (Imu, "/ardrone/imu", SENSOR_QOS),
+                                 (Odometry, "/sim/quad_state", SENSOR_QOS), (String, "/sim/outcome", COMMAND_QOS),
+                                 (Image, "/ardrone/front/image_raw", SENSOR_QOS),
+                                 (CameraInfo, "/ardrone/front/camera_info", SENSOR_QOS)):
+            key = {"/clock": "clock", "/ardrone/imu": "imu", "/sim/quad_state": "quad", "/sim/outcome": "outcome",
+                   "/ardrone/front/image_raw": "image", "/ardrone/front/camera_info": "info"}[topic]
+            p.create_subscription(kind, topic, self.got[key].append, qos)
+        self.cmd_pub = p.create_publisher(Twist, "/ardrone/cmd_vel", COMMAND_QOS)
+        self.reset_pub = p.create_publisher(Empty, "/ardrone/reset", COMMAND_QOS)
+
+    def spin_until(self, condition, timeout_s=3.0):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.002)
+            if condition():
+                return True
+        return False
+
+    def connected(self):
+        return self.spin_until(lambda: self.cmd_pub.get_subscription_count() > 0
+                               and self.reset_pub.get_subscription_count() > 0
+                               and self.sim.clock_pub.get_subscription_count() > 0
+                               and self.sim.quad_pub.get_subscription_count() > 0
+                               and self.sim.imu_pub.get_subscription_count() > 0)
+
+    def cmd(self, x=0.0, z=0.0):
+        msg = Twist()
+        msg.linear.x, msg.linear.z = x, z
+        self.cmd_pub.publish(msg)
+
+    def close(self):
+        self.executor.shutdown()
+        self.sim.destroy_node()
+        self.probe.destroy_node()
+
+
+@pytest.fixture
+def make_rig(tmp_path):
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    rigs = []
+
+    def make(render=False, **params):
+        if "scenario" not in params:
+            params["scenario"] = scenario_file(tmp_path)
+        params["render_camera"] = render
+        rig = Rig(ctx, [Parameter(k, value=v) for k, v in params.items()])
+        rigs.append(rig)
+        return rig
+
+    yield make
+    for rig in rigs:
+        rig.close()
+    rclpy.shutdown(context=ctx)
+
+
+def t_of(msg):
+    s = msg.clock if isinstance(msg, Clock) else msg.header.stamp
+    return s.sec + s.nanosec * 1e-9
+
+
+def test_clock_advances_and_imu_reads_level_hover(make_rig):
+    rig = make_rig(real_time_factor=1.0)
+    assert rig.connected()
+    rig.got["clock"].clear()
+    rig.got["imu"].clear()
+    t0 = time.monotonic()
+    rig.spin_until(lambda: False, 1.0)
+    wall = time.monotonic() - t0
+    clocks = [t_of(m) for m in rig.got["clock"]]
+    assert np.all(np.diff(clocks) > 0)
+    advanced = clocks[-1] - clocks[0]
+    assert 0.5 * wall < advanced < 1.2 * wall  # about real time
+    imu = rig.got["imu"]
+    rate = len(imu) / advanced
+    assert 80 < rate < 120  # 100 Hz of sim time
+    f = np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m in imu])
+    assert f.mean(axis=0) == pytest.approx([0.0, 0.0, 9.81], abs=0.02)
+    assert imu[0].header.frame_id == "ardrone_base_link"
+
+
+def test_forward_cmd_vel_pitches_nose_down_and_accelerates_forward(make_rig):
+    rig = make_rig(real_time_factor=0.0)
+    assert rig.connected()
+    rig.cmd(x=0.5)
+    assert rig.spin_until(lambda: rig.got["quad"] and t_of(rig.got["quad"][-1]) > 1.5)
+    last = rig.got["quad"][-1]
+    q = last.pose.pose.orientation
+    roll, pitch, _ = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_euler("xyz")
+    # FLU/ENU: nose down = positive rotation about body y; x_q[7] = theta > 0
+    assert rig.sim.plant.x_q[7] == pytest.approx(0.5 * 0.35, abs=0.03)
+    assert pitch > 0.1
+    assert rig.sim.plant.x_q[3] > 0.5  # world vx: forward (the drone faces +x)
+    assert last.twist.twist.linear.x > 0.5  # body frame forward speed
+    assert last.pose.pose.position.x > 0.3
+
+
+def test_reset_cuts_the_motors_and_the_drone_falls(make_rig):
+    rig = make_rig(real_time_factor=0.0)
+    assert rig.connected()
+    z0 = rig.sim.plant.x_q[2]
+    rig.reset_pub.publish(Empty())
+    assert rig.spin_until(lambda: rig.sim.motors_cut and rig.got["quad"] and t_of(rig.got["quad"][-1]) > 0.8)
+    assert not rig.sim.plant.motors_on
+    assert rig.got["quad"][-1].pose.pose.position.z < z0 - 0.5
+    assert rig.sim.plant.x_q[5] < -2.0
+
+
+def test_lockstep_advances_exactly_one_period_per_command(make_rig):
+    rig = make_rig(lockstep=True)
+    assert rig.connected()
+    dt = rig.sim.plant.model_params.dt
+    rig.spin_until(lambda: False, 0.2)
+    assert rig.sim.plant.t == 0.0  # no command, no time
+    for k in range(1, 4):
+        rig.cmd()
+        assert rig.spin_until(lambda: rig.sim.plant.t > (k - 0.5) * dt)
+        rig.spin_until(lambda: False, 0.1)
+        assert rig.sim.plant.t == pytest.approx(k * dt)
+        assert t_of(rig.got["clock"][-1]) == pytest.approx(k * dt)
+
+
+def test_outcome_once_at_the_end_of_a_drop_onto_the_platform(make_rig, tmp_path):
+    rig = make_rig(real_time_factor=0.0, scenario=scenario_file(tmp_path, start_relative_m=[0.0, 0.0, 0.2]))
+    assert rig.connected()
+    rig.reset_pub.publish(Empty())
+    assert rig.spin_until(lambda: rig.got["outcome"])
+    t_end = rig.sim.plant.t
+    rig.spin_until(lambda: False, 0.3)
+    assert len(rig.got["outcome"]) == 1
+    assert rig.sim.plant.t == t_end  # stopped advancing
+    out = json.loads(rig.got["outcome"][0].data)
+    assert set(out) == {"kind", "time", "reason"}
+    # a free fall of 0.125 m (0.2 m less the hull's c = 0.075) reaches about 1.5 m/s: too fast
+    assert out["kind"] == "crashed" and "contact speed" in out["reason"], out
+    assert out["time"] == pytest.approx(t_end)
+
+
+def test_camera_image_and_info(make_rig):
+    rig = make_rig(render=True, real_time_factor=1.0)
+    assert rig.connected()
+    assert rig.spin_until(lambda: rig.got["image"] and rig.got["info"])
+    img, info = rig.got["image"][-1], rig.got["info"][-1]
+    assert (img.width, img.height, img.encoding, img.step) == (640, 360, "bgr8", 640 * 3)
+    assert len(img.data) == 640 * 360 * 3
+    assert img.header.frame_id == info.header.frame_id == "ardrone_base_frontcam"
+    assert info.distortion_model == "plumb_bob" and list(info.d) == [0.0] * 5
+    assert info.k[0] == pytest.approx(569.9) and info.k[5] == pytest.approx(135.9)
+    assert info.p[0] == pytest.approx(569.9) and info.p[3] == 0.0
+
+
+def test_non_finite_cmd_vel_is_dropped_and_land_descends_to_contact(make_rig, tmp_path):
+    rig = make_rig(real_time_factor=0.0, scenario=scenario_file(tmp_path, start_relative_m=[0.0, 0.0, 0.4]))
+    assert rig.connected()
+    rig.cmd(x=float("nan"))
+    assert rig.spin_until(lambda: rig.sim.warner.total.get("non-finite", 0) == 1)
+    assert rig.sim.n_commands == 0
+    land_pub = rig.probe.create_publisher(Empty, "/ardrone/land", COMMAND_QOS)
+    assert rig.spin_until(lambda: land_pub.get_subscription_count() > 0)
+    land_pub.publish(Empty())
+    assert rig.spin_until(lambda: rig.got["outcome"], 5.0)
+    out = json.loads(rig.got["outcome"][0].data)
+    assert out["kind"] == "landed", out  # 0.3 m/s onto the level platform
+    assert rig.sim.motors_cut  # cut at contact (queued: the plant no longer steps)

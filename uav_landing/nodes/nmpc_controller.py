@@ -1,0 +1,231 @@
+"""nmpc_controller: the estimates -> the variable-horizon NMPC -> /uav_landing/command (DESIGN.md 3).
+
+- Parameters: ``model.*`` (ModelParams, read-only) and ``mpc.*`` (MpcParams; horizon and solver
+  read-only, the weights declared but only read at start-up for now), defaults from the installed
+  ardrone_pioneer.yaml; one NmpcController is built from them at start-up. ``stale_timeout_s``.
+- Inputs, all SENSOR_QOS (best effort: matches a reliable or best-effort publisher, only the
+  newest sample matters): ``/uav_landing/quad_state`` (Odometry, pose in odom, twist in the
+  body frame), ``/uav_landing/platform_state`` (Odometry: the robot's pose, twist linear.x = v,
+  angular.z = omega), ``/uav_landing/platform_input`` (TwistStamped, u_m = [v, omega]).
+  Non-finite messages (or a zero-norm quaternion) are dropped with a throttled warning.
+- A node-clock timer of model.dt (use_sim_time honoured) runs the state machine
+  IDLE -> (~/start) APPROACH -> LANDING (K_opt < K_max) -> COMPLETE (K_opt = 0), ~/abort -> ABORT,
+  and publishes every period: command (hover = all zero unless flying on fresh estimates),
+  status, plan (empty when not solving), /diagnostics; horizon whenever there is a K_opt
+  (flying periods and COMPLETE).
+- An estimate older than ``stale_timeout_s`` (header stamp vs node clock) or missing: hover, the
+  reason in /diagnostics (and a throttled warning in flight); the state is kept, so the flight
+  resumes once the estimates are fresh again. ~/start is refused until all are fresh.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.node import Node
+from scipy.spatial.transform import Rotation
+from std_msgs.msg import Int32, String
+from std_srvs.srv import Trigger
+
+from uav_landing.geometry import R_to_euler
+from uav_landing.models import MobileRobotModel
+from uav_landing.nmpc import NmpcController
+from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, spin_node
+from uav_landing.params import ModelParams, MpcParams, config_dir, read_ros_yaml
+
+NAME = "nmpc_controller"
+FRAME_ID = "odom"
+HOVER = np.zeros(4)
+FLYING = ("APPROACH", "LANDING")
+STREAMS = ("quad_state", "platform_state", "platform_input")
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _finite(*values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def _rotation(q) -> np.ndarray | None:
+    v = np.array([q.x, q.y, q.z, q.w], dtype=float)
+    n = np.linalg.norm(v)
+    return None if not np.all(np.isfinite(v)) or n < 1e-6 else Rotation.from_quat(v / n).as_matrix()
+
+
+def quad_state_of(msg: Odometry) -> np.ndarray | None:
+    """x_q = [P, V world, euler, body rates] of a quad_state Odometry, None if unusable."""
+    p, tw = msg.pose.pose.position, msg.twist.twist
+    R = _rotation(msg.pose.pose.orientation)
+    v_b = np.array([tw.linear.x, tw.linear.y, tw.linear.z])
+    w = np.array([tw.angular.x, tw.angular.y, tw.angular.z])
+    if R is None or not _finite(p.x, p.y, p.z, *v_b, *w):
+        return None
+    return np.concatenate([[p.x, p.y, p.z], R @ v_b, R_to_euler(R), w])
+
+
+def platform_state_of(msg: Odometry) -> np.ndarray | None:
+    """x_m of a platform_state Odometry (twist linear.x = v, angular.z = omega), None if unusable."""
+    p, tw = msg.pose.pose.position, msg.twist.twist
+    R = _rotation(msg.pose.pose.orientation)
+    if R is None or not _finite(p.x, p.y, p.z, tw.linear.x, tw.angular.z):
+        return None
+    return MobileRobotModel.state([p.x, p.y, p.z], R_to_euler(R), (tw.linear.x, tw.angular.z))
+
+
+def platform_input_of(msg: TwistStamped) -> np.ndarray | None:
+    u = np.array([msg.twist.linear.x, msg.twist.angular.z])
+    return u if _finite(*u) else None
+
+
+class NmpcControllerNode(Node):
+    """Runs NmpcController on the estimates (module docstring)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NAME, **kwargs)
+        yaml = read_ros_yaml(config_dir() / "ardrone_pioneer.yaml", NAME)
+        self.model: ModelParams = declare_from_schema(self, ModelParams, "model.", yaml.get("model", {}), ["model"])
+        self.mpc: MpcParams = declare_from_schema(self, MpcParams, "mpc.", yaml.get("mpc", {}),
+                                                  ["mpc.horizon", "mpc.solver", "mpc.constraints"])
+        self.declare_parameter("stale_timeout_s", 0.3, ParameterDescriptor(
+            description="[s] an estimate older than this (header stamp vs node clock) means hover",
+            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0, step=0.0)]))
+        self.controller = NmpcController(self.model, self.mpc)
+        self.K_max = self.mpc.horizon.K_max
+        self.warner = ThrottledWarner(self.get_logger().warning)
+        self.state = "IDLE"
+        self.est: dict[str, tuple[float, np.ndarray]] = {}  # stream -> (stamp [s], value)
+        self.dropped = {s: 0 for s in STREAMS}
+        self.last = None  # the last ControlOutput
+
+        self.cmd_pub = self.create_publisher(TwistStamped, "/uav_landing/command", COMMAND_QOS)
+        self.status_pub = self.create_publisher(String, "/uav_landing/status", COMMAND_QOS)
+        self.horizon_pub = self.create_publisher(Int32, "/uav_landing/horizon", COMMAND_QOS)
+        self.plan_pub = self.create_publisher(Path, "/uav_landing/plan", COMMAND_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        for stream, kind, conv in (("quad_state", Odometry, quad_state_of),
+                                   ("platform_state", Odometry, platform_state_of),
+                                   ("platform_input", TwistStamped, platform_input_of)):
+            self.create_subscription(kind, f"/uav_landing/{stream}",
+                                     lambda msg, s=stream, c=conv: self._on_estimate(s, c, msg), SENSOR_QOS)
+        self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/abort", self._on_abort)
+        self.create_timer(self.model.dt, self._tick)
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _on_estimate(self, stream: str, conv, msg) -> None:
+        value = conv(msg)
+        t = stamp_s(msg.header.stamp)
+        if value is None or not math.isfinite(t):
+            self.dropped[stream] += 1
+            self.warner.warn(f"nan.{stream}", f"dropped a non-finite /uav_landing/{stream} message")
+            return
+        self.est[stream] = (t, value)
+
+    def _ages(self) -> dict[str, float]:
+        now = self.get_clock().now().nanoseconds * 1e-9
+        return {s: (now - self.est[s][0]) if s in self.est else math.inf for s in STREAMS}
+
+    def _stale_reason(self, ages: dict[str, float]) -> str | None:
+        limit = self.get_parameter("stale_timeout_s").value
+        bad = [f"{s} missing" if not math.isfinite(a) else f"{s} {a:.2f} s old" for s, a in ages.items()
+               if not abs(a) <= limit]  # a stamp far in the future is as wrong as an old one
+        return f"stale estimates (> {limit:.2f} s): " + ", ".join(bad) if bad else None
+
+    def _estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return tuple(self.est[s][1] for s in STREAMS)
+
+    # -- services ----------------------------------------------------------------------------
+    def _on_start(self, _req, res: Trigger.Response) -> Trigger.Response:
+        reason = self._stale_reason(self._ages())
+        if self.state in FLYING:
+            reason = f"already flying ({self.state})"
+        if reason is None:
+            try:
+                self.controller.reset(*self._estimates(), HOVER)  # the cold solve, while hovering
+            except ValueError as exc:
+                reason = str(exc)
+        res.success, res.message = reason is None, reason or "started: APPROACH"
+        if reason is None:
+            self.state, self.last = "APPROACH", None
+            self.get_logger().info("manoeuvre started")
+        else:
+            self.get_logger().warning(f"~/start refused: {reason}")
+        return res
+
+    def _on_abort(self, _req, res: Trigger.Response) -> Trigger.Response:
+        self.state = "ABORT"
+        self.get_logger().warning("aborted: hover (the bridge lands)")
+        res.success, res.message = True, "ABORT: hover"
+        return res
+
+    # -- the period --------------------------------------------------------------------------
+    def _tick(self) -> None:
+        now = self.get_clock().now()
+        ages = self._ages()
+        reason = self._stale_reason(ages)
+        u, out = HOVER, None
+        if self.state in FLYING:
+            if reason is not None:
+                self.warner.warn("stale", f"hovering in {self.state}: {reason}")
+                self.controller.u_applied = HOVER.copy()  # what the drone is really flying now
+            else:
+                out = self.last = self.controller.step(*self._estimates())
+                if out.K_opt == 0:
+                    self.state = "COMPLETE"
+                else:
+                    u = out.u_q
+                    if out.K_opt < self.K_max:
+                        self.state = "LANDING"
+        stamp = now.to_msg()
+        cmd = TwistStamped()
+        cmd.header.stamp, cmd.header.frame_id = stamp, "ardrone_base_link"
+        cmd.twist.linear.z, cmd.twist.angular.x, cmd.twist.angular.y, cmd.twist.angular.z = (float(v) for v in u)
+        self.cmd_pub.publish(cmd)
+        self.status_pub.publish(String(data=self.state))
+        if out is not None or self.state == "COMPLETE":
+            self.horizon_pub.publish(Int32(data=int(out.K_opt) if out is not None else 0))
+        path = Path()
+        path.header.stamp, path.header.frame_id = stamp, FRAME_ID
+        if out is not None and out.plan is not None:
+            for x in np.asarray(out.plan):
+                ps = PoseStamped()
+                ps.header = path.header
+                ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = (float(v) for v in x[0:3])
+                ps.pose.orientation.w = 1.0
+                path.poses.append(ps)
+        self.plan_pub.publish(path)
+        self._diagnose(stamp, ages, reason, out)
+
+    def _diagnose(self, stamp, ages, reason, out) -> None:
+        st = DiagnosticStatus(name=f"{NAME}: NMPC", hardware_id="ardrone")
+        solver_ok = out is None or out.status in ("ok", "complete")
+        if reason is not None:
+            st.level, st.message = DiagnosticStatus.WARN, f"hover: {reason}"
+        elif not solver_ok:
+            st.level, st.message = DiagnosticStatus.WARN, out.status
+        else:
+            st.level, st.message = DiagnosticStatus.OK, self.state
+        last = out or self.last
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("state", self.state),
+            ("solve_ms", f"{last.solve_ms:.1f}" if last else "nan"),
+            ("K_opt", last.K_opt if last else ""), ("cost", f"{last.cost:.4g}" if last else "nan"),
+            ("solver_status", last.status if last else ""),
+            ("iterations", last.iterations if last else 0),
+            *((f"age_{s}_s", f"{a:.3f}") for s, a in ages.items()),
+            ("dropped", ", ".join(f"{s}: {n}" for s, n in self.dropped.items())),
+            ("stale_reason", reason or ""))]
+        array = DiagnosticArray(status=[st])
+        array.header.stamp = stamp
+        self.diag_pub.publish(array)
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(NmpcControllerNode, args)

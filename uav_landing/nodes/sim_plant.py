@@ -1,0 +1,254 @@
+"""sim_plant: the simulated hardware on the ardrone_autonomy / Pioneer topics (DESIGN.md sections 3, 7, 8).
+
+The node owns time. A wall timer (``TICK_S``; never sim time) advances the :class:`Plant` by
+whole physics steps (``sim.rate_hz``) and publishes ``/clock`` after every step, then the
+sensor messages that fell due at that step, all stamped with the plant's time.
+
+- Free run (``lockstep`` false): each tick advances ``real_time_factor`` times the wall time
+  elapsed since the last tick (at most ``MAX_CATCH_UP_S`` of sim time per tick);
+  ``real_time_factor`` 0 advances one control period (model ``dt``) per tick, as fast as the
+  executor spins.
+- Lockstep: a control period k is the sim-time interval [k dt, (k + 1) dt). The plant stops at
+  t_k = k dt (``/clock`` and the sensors of t_k are out) and waits. The first ``/ardrone/cmd_vel``
+  received while it waits (the newest, if several arrive before the next tick) is the command of
+  period k: it is sent with t_issue = t_k and the plant advances exactly dt, then waits again.
+  ``real_time_factor`` is ignored. Once the node flies on its own (motors cut, or landing) no
+  command can change the plant, so it runs freely, paced as in free run.
+
+Commands: ``/ardrone/cmd_vel`` through :func:`cmd_vel_to_command` with ``limits.*`` (all-zero =
+hover = zero u_q; a non-finite field drops the message); ``/ardrone/reset`` cuts the motors (the
+emergency toggle; for good); ``/ardrone/land`` commands zdot = -0.3 m/s and ignores cmd_vel from
+then on: the flight ends at the first contact (the plant's judgement), and the motors are cut
+there; ``/ardrone/takeoff`` is logged only (the scenario starts airborne). When the plant reports
+an outcome, ``/sim/outcome`` (JSON: kind, time, reason) goes out once and the node stops advancing.
+
+Model values come from the package's ardrone_pioneer.yaml (file, not parameters); ``sim.*`` and
+``sensors.*`` are declared from their schemas with sim.yaml / estimators.yaml as defaults.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import CameraInfo, Image, Imu, Range
+from std_msgs.msg import Empty, String
+
+from uav_landing.drivers.ardrone import cmd_vel_to_command
+from uav_landing.drivers.params import DriverLimits
+from uav_landing.geometry import euler_to_R
+from uav_landing.models.camera import CameraModel
+from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, spin_node
+from uav_landing.params import SensorParams, SimParams, config_dir, load_model_params, read_ros_yaml
+from uav_landing.sim.plant import Plant
+from uav_landing.sim.render import render_camera_image
+from uav_landing.sim.scenario import load_scenario, scenarios_dir
+from uav_landing.sim.sensors import AltitudeReading, ImuReading, SimulatedSensors, VelocityReading
+
+NAME = "sim_plant"
+TICK_S = 0.005
+MAX_CATCH_UP_S = 0.1
+LAND_ZDOT = -0.3
+BASE, CAM, WORLD, ROBOT = "ardrone_base_link", "ardrone_base_frontcam", "odom", "pioneer/base_link"
+
+
+def _stamp(t: float):
+    return Time(nanoseconds=int(round(t * 1e9))).to_msg()
+
+
+def _quat(R: np.ndarray, o) -> None:
+    q = Rotation.from_matrix(R).as_quat()
+    o.x, o.y, o.z, o.w = (float(v) for v in (-q if q[3] < 0 else q))
+
+
+def _odometry(t: float, child: str, P, R, v_child, w_child) -> Odometry:
+    msg = Odometry()
+    msg.header.stamp, msg.header.frame_id, msg.child_frame_id = _stamp(t), WORLD, child
+    p = msg.pose.pose.position
+    p.x, p.y, p.z = (float(v) for v in P)
+    _quat(R, msg.pose.pose.orientation)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z = (float(v) for v in v_child)
+    ang.x, ang.y, ang.z = (float(v) for v in w_child)
+    return msg
+
+
+class SimPlant(Node):
+    """The plant, its sensors and camera, behind the drivers' topics."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NAME, **kwargs)
+        self.declare_parameter("scenario", str(scenarios_dir() / "paper.yaml"))
+        self.declare_parameter("real_time_factor", 1.0)
+        self.declare_parameter("lockstep", False)
+        self.declare_parameter("render_camera", True)
+        self.declare_parameter("camera_rate_hz", 30.0)
+        sim = declare_from_schema(self, SimParams, "sim.", read_ros_yaml(config_dir() / "sim.yaml", NAME).get("sim", {}), ["sim"])
+        sensors = declare_from_schema(self, SensorParams, "sensors.", read_ros_yaml(
+            config_dir() / "estimators.yaml", NAME).get("sensors", {}), ["sensors"])
+        self.limits: DriverLimits = declare_from_schema(self, DriverLimits, "limits.", {}, ["limits"])
+        g = lambda name: self.get_parameter(name).value  # noqa: E731
+        self.rtf = float(g("real_time_factor"))
+        self.lockstep = bool(g("lockstep"))
+        self.render = bool(g("render_camera"))
+        scenario = load_scenario(g("scenario"))
+        self.plant = Plant(scenario, load_model_params(config_dir() / "ardrone_pioneer.yaml"), sim)
+        self.sensors = SimulatedSensors.for_plant(self.plant, sensors)
+        mp = self.plant.model_params
+        self.n_period = max(1, round(mp.dt * sim.rate_hz))
+        self.camera = CameraModel(mp.camera)
+        self.cam_period = 1.0 / float(g("camera_rate_hz"))
+        self._next_cam = 0.0
+        self._rng = np.random.default_rng(scenario.seed)
+        self.warner = ThrottledWarner(self.get_logger().warning)
+        self.outcome = None
+        self.motors_cut = False
+        self.landing = False
+        self._pending: tuple[float, float, float, float] | None = None  # lockstep: command for the waiting period
+        self._budget = 0.0
+        self._last_wall: float | None = None
+        self.n_commands = 0
+
+        pub = lambda t, name, q=SENSOR_QOS: self.create_publisher(t, name, q)  # noqa: E731
+        self.clock_pub = pub(Clock, "/clock", COMMAND_QOS)
+        self.imu_pub, self.alt_pub = pub(Imu, "/ardrone/imu"), pub(Range, "/ardrone/altitude")
+        self.vel_pub = pub(TwistStamped, "/ardrone/velocity")
+        self.image_pub, self.info_pub = pub(Image, "/ardrone/front/image_raw"), pub(CameraInfo, "/ardrone/front/camera_info")
+        self.odom_pub, self.quad_pub = pub(Odometry, "/pioneer/odom"), pub(Odometry, "/sim/quad_state")
+        self.platform_pub = pub(Odometry, "/sim/platform_state")
+        self.outcome_pub = pub(String, "/sim/outcome", COMMAND_QOS)
+        self.create_subscription(Twist, "/ardrone/cmd_vel", self._on_cmd_vel, COMMAND_QOS)
+        self.create_subscription(Empty, "/ardrone/reset", self._on_reset, COMMAND_QOS)
+        self.create_subscription(Empty, "/ardrone/land", self._on_land, COMMAND_QOS)
+        self.create_subscription(Empty, "/ardrone/takeoff",
+                                 lambda _m: self.get_logger().info("takeoff ignored: the scenario starts airborne"), COMMAND_QOS)
+        self._publish_step()  # t = 0
+        self.create_timer(TICK_S, self._tick)  # the node's clock: wall time (never use_sim_time here)
+
+    # -- commands ----------------------------------------------------------------------------
+    def _on_cmd_vel(self, msg: Twist) -> None:
+        fields = (msg.linear.x, msg.linear.y, msg.linear.z, msg.angular.x, msg.angular.y, msg.angular.z)
+        if not all(math.isfinite(v) for v in fields):
+            self.warner.warn("non-finite", f"dropped a cmd_vel with non-finite fields {fields}")
+            return
+        if self.motors_cut or self.landing or self.outcome is not None:
+            return
+        u_q = cmd_vel_to_command(fields[0:3], fields[3:6], self.limits)
+        self.n_commands += 1
+        if self.lockstep:
+            self._pending = u_q
+        else:
+            self.plant.send(np.array(u_q), self.plant.t)
+
+    def _on_reset(self, _msg: Empty) -> None:
+        if not self.motors_cut and self.outcome is None:
+            self.motors_cut = True
+            self.plant.cut_motors(self.plant.t)
+            self.get_logger().info(f"reset: motors off at t = {self.plant.t:.3f} s")
+
+    def _on_land(self, _msg: Empty) -> None:
+        if not (self.motors_cut or self.landing) and self.outcome is None:
+            self.landing = True
+            self.plant.send(np.array([LAND_ZDOT, 0.0, 0.0, 0.0]), self.plant.t)
+            self.get_logger().info(f"land at t = {self.plant.t:.3f} s: descending at {-LAND_ZDOT} m/s until contact")
+
+    # -- time --------------------------------------------------------------------------------
+    def _steps_this_tick(self) -> int:
+        now = time.monotonic()
+        elapsed = 0.0 if self._last_wall is None else now - self._last_wall
+        self._last_wall = now
+        if self.lockstep and not (self.motors_cut or self.landing):
+            if self._pending is None:
+                return 0
+            self.plant.send(np.array(self._pending), self.plant.t)
+            self._pending = None
+            return self.n_period
+        if self.rtf <= 0.0:
+            return self.n_period
+        self._budget = min(self._budget + self.rtf * elapsed, MAX_CATCH_UP_S)
+        n = int(self._budget / self.plant.h + 1e-9)
+        self._budget -= n * self.plant.h
+        return n
+
+    def _tick(self) -> None:
+        if self.outcome is not None:
+            return
+        for _ in range(self._steps_this_tick()):
+            outcome = self.plant.step()
+            self._publish_step()
+            if outcome is not None:
+                self._finish(outcome)
+                return
+
+    def _finish(self, outcome) -> None:
+        self.outcome = outcome
+        if self.plant.motors_on and not self.motors_cut:
+            self.motors_cut = True
+            self.plant.cut_motors(self.plant.t)  # at contact (the node stops advancing anyway)
+        self.outcome_pub.publish(String(data=json.dumps(
+            {"kind": outcome.kind, "time": outcome.time_s, "reason": outcome.reason})))
+        self.get_logger().info(f"outcome: {outcome.kind} at t = {outcome.time_s:.3f} s {outcome.reason}")
+
+    # -- output ------------------------------------------------------------------------------
+    def _publish_step(self) -> None:
+        plant, t = self.plant, self.plant.t
+        stamp = _stamp(t)
+        self.clock_pub.publish(Clock(clock=stamp))
+        for r in self.sensors.read_plant(plant):
+            if isinstance(r, ImuReading):
+                m = Imu()
+                m.header.stamp, m.header.frame_id = stamp, BASE
+                q = r.quaternion_xyzw
+                m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(v) for v in q)
+                m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in r.omega)
+                a = m.linear_acceleration
+                a.x, a.y, a.z = (float(v) for v in r.specific_force)
+                self.imu_pub.publish(m)
+            elif isinstance(r, AltitudeReading):
+                m = Range(radiation_type=Range.ULTRASOUND, field_of_view=0.5, min_range=0.0, max_range=6.0,
+                          range=float(r.range_m))
+                m.header.stamp, m.header.frame_id = stamp, BASE
+                self.alt_pub.publish(m)
+            elif isinstance(r, VelocityReading):
+                m = TwistStamped()
+                m.header.stamp, m.header.frame_id = stamp, BASE
+                m.twist.linear.x, m.twist.linear.y, m.twist.linear.z = (float(v) for v in r.v_body)
+                self.vel_pub.publish(m)
+        x_q, x_m = plant.x_q, plant.x_m
+        R_q, R_m = euler_to_R(x_q[6:9]), euler_to_R(x_m[6:9])
+        self.quad_pub.publish(_odometry(t, BASE, x_q[0:3], R_q, R_q.T @ x_q[3:6], x_q[9:12]))
+        robot = _odometry(t, ROBOT, x_m[0:3], R_m, (plant.u_m[0], 0.0, 0.0), (0.0, 0.0, plant.u_m[1]))
+        self.platform_pub.publish(robot)
+        self.odom_pub.publish(robot)
+        if self.render and t >= self._next_cam - 1e-9:
+            self._next_cam = max(self._next_cam + self.cam_period, t)
+            self._publish_camera(stamp)
+
+    def _publish_camera(self, stamp) -> None:
+        plant = self.plant
+        P_p, R_p = plant.platform_pose()
+        frame = render_camera_image(plant.x_q, P_p, R_p, plant.scenario.platform, self.camera,
+                                    ground_normal=plant.n_ground, background_seed=plant.scenario.seed, rng=self._rng)
+        img = Image(height=frame.shape[0], width=frame.shape[1], encoding="bgr8", is_bigendian=0,
+                    step=frame.shape[1] * 3, data=frame.tobytes())
+        img.header.stamp, img.header.frame_id = stamp, CAM
+        p = self.camera.params
+        K = self.camera.K
+        info = CameraInfo(height=p.height, width=p.width, distortion_model="plumb_bob", d=[0.0] * 5,
+                          k=[float(v) for v in K.ravel()], r=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                          p=[float(v) for v in np.hstack([K, np.zeros((3, 1))]).ravel()])
+        info.header.stamp, info.header.frame_id = stamp, CAM
+        self.image_pub.publish(img)
+        self.info_pub.publish(info)
+
+
+def main(args: list[str] | None = None) -> int:
+    return spin_node(SimPlant, args)
