@@ -11,6 +11,7 @@ PACKAGE = "uav_landing"
 CONSOLE_SCRIPTS: list[str] = [
     "uav-landing-sim = uav_landing.sim.cli:main",
     "uav-landing-bench = uav_landing.bench:main",
+    "uav-landing-stack = uav_landing.stack:main",
     "driver_bridge = uav_landing.nodes.driver_bridge:main",
     "marker_detector = uav_landing.nodes.marker_detector:main",
     "quad_estimator = uav_landing.nodes.quad_estimator:main",

@@ -1,0 +1,119 @@
+"""uav-landing-stack: the generated parameter file, a whole run through the node graph, clean stops."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from rclpy.node import Node
+
+from conftest import CONFIG
+
+from uav_landing.stack import main
+from uav_landing.sim.scenario import load_scenario
+
+PAPER = CONFIG / "scenarios" / "paper.yaml"
+STACK = [sys.executable, "-m", "uav_landing.stack"]
+
+
+def _no_jit(tmp_path: Path) -> Path:
+    path = tmp_path / "no_jit.yaml"
+    path.write_text("nmpc_controller:\n  ros__parameters:\n    mpc:\n      solver:\n        jit: false\n")
+    return path
+
+
+def _alive(pids) -> list[str]:
+    """The given pids that `ps` still lists (zombies included)."""
+    if not pids:
+        return []
+    out = subprocess.run(["ps", "-ww", "-o", "pid=,stat=,args=", "-p", ",".join(str(p) for p in pids)],
+                         capture_output=True, text=True).stdout
+    return [line for line in out.splitlines() if line.strip()]
+
+
+def _children(pid: int) -> dict[int, str]:
+    out = subprocess.run(["ps", "-ww", "-eo", "pid=,ppid=,args="], capture_output=True, text=True).stdout
+    kids = {}
+    for line in out.splitlines():
+        parts = line.split(None, 2)
+        if len(parts) == 3 and int(parts[1]) == pid:
+            kids[int(parts[0])] = parts[2]
+    return kids
+
+
+def test_write_params_is_a_ros_parameter_file_with_the_scenario_platform(tmp_path):
+    out = tmp_path / "stack.yaml"
+    assert main(["--scenario", str(PAPER), "--write-params", str(out)]) == 0
+    platform = load_scenario(PAPER).platform
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", "--params-file", str(out)], context=context)
+    try:
+        node = Node("nmpc_controller", context=context, automatically_declare_parameters_from_overrides=True)
+        assert node.get_parameter("model.platform.tilt_deg").value == pytest.approx(platform.tilt_deg)
+        assert node.get_parameter("model.platform.tilt_axis").value == platform.tilt_axis
+        assert tuple(node.get_parameter("model.platform.offset_m").value) == pytest.approx(platform.offset_m)
+        assert tuple(node.get_parameter("model.platform.size_m").value) == pytest.approx(platform.size_m)
+        assert node.get_parameter("model.platform.marker.id").value == platform.marker.id
+        assert node.get_parameter("mpc.horizon.K_max").value == 10
+        node.destroy_node()
+        plant = Node("sim_plant", context=context, automatically_declare_parameters_from_overrides=True)
+        assert Path(plant.get_parameter("scenario").value) == PAPER.resolve()
+        assert plant.get_parameter("lockstep").value is False
+        assert plant.get_parameter("real_time_factor").value == 1.0
+        assert plant.get_parameter("sensors.imu_rate_hz").value == 100.0  # estimators.yaml merged
+        plant.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_bad_input_exits_2(tmp_path):
+    assert main(["--scenario", str(tmp_path / "missing.yaml")]) == 2
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("nmpc_controller:\n  ros__parameters:\n    mpc:\n      horizon:\n        K_max: -3\n")
+    assert main(["--scenario", str(PAPER), "--params", str(bad), "--write-params", str(tmp_path / "x.yaml")]) == 2
+
+
+@pytest.mark.slow
+def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(tmp_path):
+    out = tmp_path / "run.json"
+    proc = subprocess.run([*STACK, "--scenario", str(PAPER), "--params", str(_no_jit(tmp_path)),
+                           "--json", str(out), "--timeout", "90"],
+                          capture_output=True, text=True, timeout=150)
+    assert proc.returncode in (0, 1), proc.stderr
+    m = json.loads(out.read_text())
+    # Through the graph the paper flight still crashes (issue 4 is open: CPU-starved solves,
+    # estimator start-up); this checks the runner: an outcome, honest exit code, no orphans.
+    assert m["outcome"] in ("landed", "crashed"), (m.get("failure"), proc.stdout, proc.stderr)
+    assert proc.returncode == (0 if m["landed"] else 1)
+    assert m["touchdown_time_s"] is not None and m["horizons"] and m["input_bound_max"] is not None
+    assert m["estimator"]["quad_position_rms_m"] is not None
+    pids = list(m["run"]["pids"].values())
+    assert len(pids) == 6
+    assert _alive(pids) == []
+    assert "outcome" in proc.stdout
+
+
+@pytest.mark.slow
+def test_sigint_stops_every_node(tmp_path):
+    proc = subprocess.Popen([*STACK, "--scenario", str(PAPER), "--params", str(_no_jit(tmp_path)),
+                             "--timeout", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen: dict[int, str] = {}
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not any("sim_plant" in a for a in seen.values()):
+            seen.update(_children(proc.pid))
+            time.sleep(0.2)
+        assert any("nmpc_controller" in a for a in seen.values()), seen
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode in (0, 1)
+    assert _alive(seen) == []
