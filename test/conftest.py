@@ -38,3 +38,14 @@ def mpc_params():
 
     mpc = load_mpc_params(CONFIG / "ardrone_pioneer.yaml")
     return dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False))
+
+
+@pytest.fixture
+def context():
+    """A ROS context of the test's own: nodes made in it are isolated and shut down after."""
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.shutdown(context=ctx)

@@ -4,7 +4,6 @@ import math
 import time
 
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from rcl_interfaces.msg import Log
@@ -75,13 +74,10 @@ class Rig:
 
 
 @pytest.fixture
-def rig():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    r = Rig(ctx)
+def rig(context):
+    r = Rig(context)
     yield r
     r.close()
-    rclpy.shutdown(context=ctx)
 
 
 def last_cmd(rig):

@@ -1,6 +1,5 @@
 """Schema-declared ROS parameters: descriptors say unit and range; bad changes are refused with the schema's reason."""
 
-import dataclasses
 
 import pytest
 import rclpy
@@ -16,14 +15,6 @@ from rclpy.qos import ReliabilityPolicy
 from conftest import CONFIG
 
 MARKER = {"dictionary": "DICT_4X4_50", "id": 0, "size_m": 0.3}
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.shutdown(context=ctx)
 
 
 @pytest.fixture

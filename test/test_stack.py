@@ -1,7 +1,6 @@
 """uav-landing-stack: the generated parameter file, a whole run through the node graph, clean stops."""
 
 import json
-import os
 import signal
 import subprocess
 import sys
