@@ -49,3 +49,32 @@ def context():
     rclpy.init(context=ctx)
     yield ctx
     rclpy.shutdown(context=ctx)
+
+
+class ProbeRig:
+    """What the node tests' rigs share: the node under test and a probe node on one executor.
+
+    A subclass sets ``self.executor`` (with its nodes added) and, for :meth:`warnings`,
+    collects /rosout into ``self.logs``.
+    """
+
+    def spin_until(self, condition, timeout_s=3.0):
+        import time
+
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.002)
+            if condition():
+                return True
+        return False
+
+    def warnings(self, text):
+        from rcl_interfaces.msg import Log
+
+        return [log.msg for log in self.logs if log.level == Log.WARN and text in log.msg]
+
+    def close(self):
+        nodes = list(self.executor.get_nodes())
+        self.executor.shutdown()
+        for node in nodes:
+            node.destroy_node()

@@ -15,8 +15,10 @@ from std_msgs.msg import Empty, String
 from uav_landing.nodes.common import COMMAND_QOS
 from uav_landing.nodes.driver_bridge import DriverBridge
 
+from conftest import ProbeRig
 
-class Rig:
+
+class Rig(ProbeRig):
     """The bridge and a probe node that plays controller and drone, on one executor."""
 
     def __init__(self, context, overrides=()):
@@ -47,14 +49,6 @@ class Rig:
                                and self.bridge.land_pub.get_subscription_count() > 0
                                and len(self.cmd_vel) > 0)
 
-    def spin_until(self, condition, timeout_s=2.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.005)
-            if condition():
-                return True
-        return False
-
     def spin_for(self, seconds):
         self.spin_until(lambda: False, seconds)
 
@@ -67,10 +61,6 @@ class Rig:
     def status(self, text):
         self.status_pub.publish(String(data=text))
 
-    def close(self):
-        self.executor.shutdown()
-        self.bridge.destroy_node()
-        self.probe.destroy_node()
 
 
 @pytest.fixture

@@ -1,7 +1,6 @@
 """marker_detector in-process: a rendered frame in, the platform's pose out; bad frames dropped quietly."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -23,6 +22,8 @@ from uav_landing.nodes.marker_detector import (MarkerDetectorNode, camera_info_i
 from uav_landing.sim.render import render_camera_image
 
 FRAME = "ardrone_base_frontcam"
+
+from conftest import ProbeRig
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +56,7 @@ def camera_info_msg(camera, k=None):
     return msg
 
 
-class Rig:
+class Rig(ProbeRig):
     """The detector and a probe node that plays the camera driver and the estimator."""
 
     def __init__(self, context, overrides=()):
@@ -81,14 +82,6 @@ class Rig:
                                and n.pose_pub.get_subscription_count() > 0
                                and n.cov_pub.get_subscription_count() > 0)
 
-    def spin_until(self, condition, timeout_s=2.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.005)
-            if condition():
-                return True
-        return False
-
     def send(self, msg):
         """Publish one image and spin until the node has taken it."""
         before = self.node.frames
@@ -96,13 +89,6 @@ class Rig:
         assert self.spin_until(lambda: self.node.frames > before)
         self.spin_until(lambda: False, 0.05)  # let anything it published arrive
 
-    def warnings(self, text):
-        return [log.msg for log in self.logs if log.level == Log.WARN and text in log.msg]
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.probe.destroy_node()
 
 
 @pytest.fixture

@@ -4,7 +4,6 @@ Sim time (the probe publishes /clock), solvers interpreted (mpc.solver.jit := fa
 """
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -25,6 +24,8 @@ from uav_landing.nodes.nmpc_controller import NmpcControllerNode, platform_state
 from uav_landing.nodes.platform_estimator import quaternion_xyzw
 
 T0 = 50.0
+
+from conftest import ProbeRig
 
 
 def set_stamp(stamp, t):
@@ -55,7 +56,7 @@ def platform_msgs(t, x_m, u_m):
     return s, i
 
 
-class Rig:
+class Rig(ProbeRig):
     def __init__(self, context):
         self.node = NmpcControllerNode(context=context, parameter_overrides=[
             Parameter("use_sim_time", Parameter.Type.BOOL, True),
@@ -83,14 +84,6 @@ class Rig:
             self.clock_pub, self.quad_pub, self.plat_pub, self.input_pub)) and self.start.service_is_ready()
             and self.node.cmd_pub.get_subscription_count() > 0 and self.node.status_pub.get_subscription_count() > 0)
         self.set_time(T0)
-
-    def spin_until(self, condition, timeout_s=3.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.002)
-            if condition():
-                return True
-        return False
 
     def set_time(self, t):
         self.t = t
@@ -130,9 +123,7 @@ class Rig:
 def rig(context):
     r = Rig(context)
     yield r
-    r.executor.shutdown()
-    r.node.destroy_node()
-    r.probe.destroy_node()
+    r.close()
 
 
 def cmd_vector(msg):

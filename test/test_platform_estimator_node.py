@@ -6,7 +6,6 @@ behind and 0.4 m above the platform (test_platform_ukf.quad_pose). Time is simul
 """
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -27,6 +26,8 @@ from uav_landing.geometry import euler_to_R
 DT = 1.0 / 30.0
 T0 = 100.0  # s: sim time of the first sample
 U = np.array([0.3, 0.2])
+
+from conftest import ProbeRig
 
 
 def set_stamp(stamp, t):
@@ -67,7 +68,7 @@ def marker_msg(t, P_pc, R_cp, params):
     return msg
 
 
-class Rig:
+class Rig(ProbeRig):
     """The estimator and a probe node that plays the clock, quad_estimator and marker_detector."""
 
     def __init__(self, context, overrides=()):
@@ -86,14 +87,6 @@ class Rig:
         self.quad_pub = p.create_publisher(Odometry, "/uav_landing/quad_state", SENSOR_QOS)
         self.cov_pub = p.create_publisher(PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov", SENSOR_QOS)
         self.pose_pub = p.create_publisher(PoseStamped, "/uav_landing/marker_pose", SENSOR_QOS)
-
-    def spin_until(self, condition, timeout_s=2.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.002)
-            if condition():
-                return True
-        return False
 
     def ready(self):
         n = self.node
@@ -121,10 +114,6 @@ class Rig:
         (self.pose_pub if isinstance(msg, PoseStamped) else self.cov_pub).publish(msg)
         assert self.spin_until(lambda: self.node.markers > before)
 
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.probe.destroy_node()
 
 
 @pytest.fixture

@@ -7,7 +7,6 @@ from 0.3 m/s; the filter starts with zero velocity on the first IMU message.
 
 import copy
 import math
-import time
 
 import numpy as np
 import pytest
@@ -23,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu, Range
 
-from conftest import CONFIG
+from conftest import CONFIG, ProbeRig
 from uav_landing.estimation.timed_ukf import wrap
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
@@ -112,7 +111,7 @@ def command_msg(t, u):
     return msg
 
 
-class Rig:
+class Rig(ProbeRig):
     """The estimator (on sim time) and a probe node that plays the plant and the controller."""
 
     def __init__(self, context):
@@ -139,14 +138,6 @@ class Rig:
                                and self.clock_pub.get_subscription_count() > 0
                                and self.node.state_pub.get_subscription_count() > 0)
 
-    def spin_until(self, condition, timeout_s=2.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.002)
-            if condition():
-                return True
-        return False
-
     def clock(self, t):
         """Advance sim time to t and let the node see it."""
         if t > self.now:
@@ -164,13 +155,6 @@ class Rig:
         self.pubs[stream].publish(msg)
         assert self.spin_until(lambda: self.node.received[stream] > before)
 
-    def warnings(self, text):
-        return [log.msg for log in self.logs if log.level == Log.WARN and text in log.msg]
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.probe.destroy_node()
 
 
 @pytest.fixture

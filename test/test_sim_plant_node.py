@@ -31,6 +31,8 @@ FLAT = {
     "disturbances": {"wind_mps": [0.0, 0.0, 0.0], "sensor_noise": "none"},
 }
 
+from conftest import ProbeRig
+
 
 def scenario_file(tmp_path, **quad):
     doc = copy.deepcopy(FLAT)
@@ -40,7 +42,7 @@ def scenario_file(tmp_path, **quad):
     return str(path)
 
 
-class Rig:
+class Rig(ProbeRig):
     def __init__(self, context, overrides):
         self.sim = SimPlant(context=context, parameter_overrides=overrides)
         self.probe = Node("sim_probe", context=context)
@@ -59,14 +61,6 @@ class Rig:
         self.cmd_pub = p.create_publisher(Twist, "/ardrone/cmd_vel", COMMAND_QOS)
         self.reset_pub = p.create_publisher(Empty, "/ardrone/reset", COMMAND_QOS)
 
-    def spin_until(self, condition, timeout_s=3.0):
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.002)
-            if condition():
-                return True
-        return False
-
     def connected(self):
         return self.spin_until(lambda: self.cmd_pub.get_subscription_count() > 0
                                and self.reset_pub.get_subscription_count() > 0
@@ -79,10 +73,6 @@ class Rig:
         msg.linear.x, msg.linear.z = x, z
         self.cmd_pub.publish(msg)
 
-    def close(self):
-        self.executor.shutdown()
-        self.sim.destroy_node()
-        self.probe.destroy_node()
 
 
 @pytest.fixture
