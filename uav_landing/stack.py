@@ -200,16 +200,18 @@ class Processes:
 
 # -- the runner node -------------------------------------------------------------------------
 def _stamp(h) -> float:
-    return h.stamp.sec + 1e-9 * h.stamp.nanosec
+    from uav_landing.nodes.common import stamp_s
+
+    return stamp_s(h.stamp)
 
 
 def _quat_R(q) -> np.ndarray:
-    x, y, z, w = q.x, q.y, q.z, q.w
-    n = math.sqrt(x * x + y * y + z * z + w * w) or 1.0
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    from uav_landing.nodes.common import rotation_of
+
+    R = rotation_of(q)
+    if isinstance(R, str):  # a zero quaternion reads as no rotation, a non-finite one as unknown
+        return np.eye(3) if R.startswith("zero") else np.full((3, 3), np.nan)
+    return R
 
 
 def _odom_row(m) -> tuple:

@@ -12,12 +12,14 @@ import sys
 import time
 from typing import Any, Callable, Collection, Iterator, Mapping, get_args, get_origin, get_type_hints
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                                ParameterUninitializedException)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from scipy.spatial.transform import Rotation
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -227,3 +229,28 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+# -- message conversions shared by the nodes ---------------------------------------------------
+
+
+def stamp_s(stamp: Any) -> float:
+    """A builtin_interfaces/Time in seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
+    """A rotation matrix as geometry_msgs/Quaternion's (x, y, z, w), w >= 0."""
+    q = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
+    return tuple(float(v) for v in (-q if q[3] < 0 else q))
+
+
+def rotation_of(q: Any) -> np.ndarray | str:
+    """R of a geometry_msgs/Quaternion, normalised, or why it is unusable."""
+    v = np.array([q.x, q.y, q.z, q.w], dtype=float)
+    if not np.all(np.isfinite(v)):
+        return "non-finite quaternion"
+    n = np.linalg.norm(v)
+    if n < 1e-6:
+        return "zero-norm quaternion"
+    return Rotation.from_quat(v / n).as_matrix()

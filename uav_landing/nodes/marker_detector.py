@@ -20,10 +20,10 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image
 
-from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, read_params, spin_node
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
+                                      read_params, spin_node, ThrottledWarner)
 from uav_landing.params import CameraParams, MarkerParams, config_dir, read_ros_yaml
 from uav_landing.perception import MarkerDetector, MarkerObservation, image_from_buffer
 
@@ -43,12 +43,6 @@ _REJECTION_KEYS = (("unsupported encoding", "encoding"), ("truncated", "truncate
 def rejection_key(reason: str) -> str:
     """The kind of a rejection reason, e.g. 'truncated' for 'truncated buffer: 10 bytes, ...'."""
     return next((key for prefix, key in _REJECTION_KEYS if reason.startswith(prefix)), "other")
-
-
-def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
-    """A rotation matrix as geometry_msgs/Quaternion's (x, y, z, w), w >= 0 (scipy, as sim/sensors)."""
-    q = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
-    return tuple(float(v) for v in (-q if q[3] < 0 else q))
 
 
 def camera_info_intrinsics(msg: CameraInfo) -> tuple[np.ndarray, np.ndarray, tuple[int, int]] | str:

@@ -28,14 +28,14 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
-from scipy.spatial.transform import Rotation
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
 
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel
 from uav_landing.nmpc import NmpcController
-from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, spin_node
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, rotation_of, spin_node,
+                                      stamp_s, ThrottledWarner)
 from uav_landing.params import ModelParams, MpcParams, config_dir, read_ros_yaml
 
 NAME = "nmpc_controller"
@@ -45,27 +45,17 @@ FLYING = ("APPROACH", "LANDING")
 STREAMS = ("quad_state", "platform_state", "platform_input")
 
 
-def stamp_s(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 def _finite(*values) -> bool:
     return all(math.isfinite(v) for v in values)
-
-
-def _rotation(q) -> np.ndarray | None:
-    v = np.array([q.x, q.y, q.z, q.w], dtype=float)
-    n = np.linalg.norm(v)
-    return None if not np.all(np.isfinite(v)) or n < 1e-6 else Rotation.from_quat(v / n).as_matrix()
 
 
 def quad_state_of(msg: Odometry) -> np.ndarray | None:
     """x_q = [P, V world, euler, body rates] of a quad_state Odometry, None if unusable."""
     p, tw = msg.pose.pose.position, msg.twist.twist
-    R = _rotation(msg.pose.pose.orientation)
+    R = rotation_of(msg.pose.pose.orientation)
     v_b = np.array([tw.linear.x, tw.linear.y, tw.linear.z])
     w = np.array([tw.angular.x, tw.angular.y, tw.angular.z])
-    if R is None or not _finite(p.x, p.y, p.z, *v_b, *w):
+    if isinstance(R, str) or not _finite(p.x, p.y, p.z, *v_b, *w):
         return None
     return np.concatenate([[p.x, p.y, p.z], R @ v_b, R_to_euler(R), w])
 
@@ -73,8 +63,8 @@ def quad_state_of(msg: Odometry) -> np.ndarray | None:
 def platform_state_of(msg: Odometry) -> np.ndarray | None:
     """x_m of a platform_state Odometry (twist linear.x = v, angular.z = omega), None if unusable."""
     p, tw = msg.pose.pose.position, msg.twist.twist
-    R = _rotation(msg.pose.pose.orientation)
-    if R is None or not _finite(p.x, p.y, p.z, tw.linear.x, tw.angular.z):
+    R = rotation_of(msg.pose.pose.orientation)
+    if isinstance(R, str) or not _finite(p.x, p.y, p.z, tw.linear.x, tw.angular.z):
         return None
     return MobileRobotModel.state([p.x, p.y, p.z], R_to_euler(R), (tw.linear.x, tw.angular.z))
 

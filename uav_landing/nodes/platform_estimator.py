@@ -38,12 +38,12 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
-from scipy.spatial.transform import Rotation
 
 from uav_landing.estimation import PlatformUKF
 from uav_landing.geometry import E_inv, R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, PlatformGeometry
-from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, read_params, spin_node
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
+                                      read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.params import CameraParams, PlatformEstimatorParams, PlatformParams, config_dir, read_ros_yaml
 
 NAME = "platform_estimator"
@@ -54,26 +54,6 @@ WORLD_FRAME = "odom"
 ROBOT_FRAME = "pioneer/base_link"
 QUAD_BUFFER = 50  # quad states kept for pairing: 0.5 s at 100 Hz
 _POSE = [0, 1, 2, 6, 7, 8]  # P and euler in x_q / x_m
-
-
-def stamp_s(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-def rotation_of(q) -> np.ndarray | str:
-    """R of a geometry_msgs/Quaternion, normalised, or why it is unusable."""
-    v = np.array([q.x, q.y, q.z, q.w], dtype=float)
-    n = np.linalg.norm(v)
-    if not np.all(np.isfinite(v)):
-        return "non-finite quaternion"
-    if n < 1e-6:
-        return "zero-norm quaternion"
-    return Rotation.from_quat(v / n).as_matrix()
-
-
-def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
-    q = Rotation.from_matrix(R).as_quat()
-    return tuple(float(v) for v in (-q if q[3] < 0 else q))
 
 
 def euler_from_world_rotvec(euler: np.ndarray) -> np.ndarray:

@@ -46,7 +46,8 @@ from sensor_msgs.msg import Imu, Range
 from uav_landing.estimation import QuadUKF
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import QuadrotorModel
-from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, spin_node
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, spin_node, stamp_s,
+                                      ThrottledWarner)
 from uav_landing.params import (LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
                                 read_ros_yaml)
 
@@ -55,10 +56,6 @@ UKF_PREFIX = "ukf."
 FRAME_ID = "odom"
 CHILD_FRAME_ID = "ardrone_base_link"
 POSE_IDX = [0, 1, 2, 6, 7, 8]  # x y z roll pitch yaw in x_q
-
-
-def stamp_seconds(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 def output_of(x: np.ndarray) -> np.ndarray:
@@ -125,7 +122,7 @@ class QuadEstimatorNode(Node):
         self.warner.warn(key, f"dropped a message ({stream}): {detail}")
 
     def _stamp(self, stream: str, header) -> float | None:
-        t = stamp_seconds(header.stamp)
+        t = stamp_s(header.stamp)
         if header.stamp.sec < 0 or t <= 0.0:
             self._drop(stream, "stamp", f"stamp {header.stamp.sec}.{header.stamp.nanosec:09d} is not positive")
             return None

@@ -38,7 +38,6 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, Imu, Range
 from std_msgs.msg import Empty, String
 
@@ -46,7 +45,8 @@ from uav_landing.drivers.ardrone import cmd_vel_to_command
 from uav_landing.drivers.params import DriverLimits
 from uav_landing.geometry import euler_to_R
 from uav_landing.models.camera import CameraModel
-from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema, spin_node
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
+                                      spin_node, ThrottledWarner)
 from uav_landing.params import SensorParams, SimParams, config_dir, load_model_params, read_ros_yaml
 from uav_landing.sim.plant import Plant
 from uav_landing.sim.render import render_camera_image
@@ -65,8 +65,7 @@ def _stamp(t: float):
 
 
 def _quat(R: np.ndarray, o) -> None:
-    q = Rotation.from_matrix(R).as_quat()
-    o.x, o.y, o.z, o.w = (float(v) for v in (-q if q[3] < 0 else q))
+    o.x, o.y, o.z, o.w = quaternion_xyzw(R)
 
 
 def _odometry(t: float, child: str, P, R, v_child, w_child) -> Odometry:
