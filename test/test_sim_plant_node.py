@@ -2,6 +2,7 @@
 
 import copy
 import json
+import math
 import time
 
 import numpy as np
@@ -148,7 +149,7 @@ def test_reset_cuts_the_motors_and_the_drone_falls(make_rig):
 
 
 def test_lockstep_advances_exactly_one_period_per_command(make_rig):
-    rig = make_rig(lockstep=True)
+    rig = make_rig(lockstep=True, hold_until_command=False)
     assert rig.connected()
     dt = rig.sim.plant.model_params.dt
     rig.spin_until(lambda: False, 0.2)
@@ -161,6 +162,37 @@ def test_lockstep_advances_exactly_one_period_per_command(make_rig):
         assert t_of(rig.got["clock"][-1]) == pytest.approx(k * dt)
 
 
+def test_hold_keeps_station_on_the_moving_robot_until_a_real_command_then_lockstep(make_rig, tmp_path):
+    doc = copy.deepcopy(FLAT)
+    doc["robot"]["trajectory"] = [{"v_mps": 0.5, "omega_radps": 0.0, "duration_s": 1.0}]
+    doc["quad"].update(start_relative_m=[-1.5, 0.0, 0.3], start_velocity_mps=[0.5, 0.0, 0.0])
+    path = tmp_path / "moving.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    rig = make_rig(lockstep=True, scenario=str(path))
+    assert rig.connected()
+    plant = rig.sim.plant
+    rig.cmd()  # hover: still held
+    assert rig.spin_until(lambda: plant.t > 0.5)  # time runs while held, also in lockstep
+    P_p, _ = plant.platform_pose()
+    assert plant.x_m[0] == pytest.approx(0.5 * plant.t, abs=1e-6)  # the robot drives
+    assert plant.x_q[0:3] - P_p == pytest.approx([-1.5, 0.0, 0.3], abs=1e-9)  # the drone keeps station
+    assert plant.x_q[3] == pytest.approx(0.5, abs=1e-6)  # flying with it
+    assert plant.t_scenario == 0.0
+    rig.cmd(x=0.2)  # released: the scenario starts, one period per command from the next boundary
+    dt, h = plant.model_params.dt, plant.h
+    assert rig.spin_until(lambda: plant.t_scenario > 0)
+    rig.spin_until(lambda: False, 0.1)
+    t_release = plant.i0 * h
+    first = math.ceil(t_release / dt - 1e-9) * dt
+    assert plant.t == pytest.approx(first if first > t_release + 1e-9 else first + dt)
+    t1 = plant.t
+    rig.cmd(x=0.2)
+    assert rig.spin_until(lambda: plant.t > t1 + dt / 2)
+    rig.spin_until(lambda: False, 0.1)
+    assert plant.t == pytest.approx(t1 + dt)
+    assert plant.x_q[7] > 0.0  # nose down: the command flies
+
+
 def test_outcome_once_at_the_end_of_a_drop_onto_the_platform(make_rig, tmp_path):
     rig = make_rig(real_time_factor=0.0, scenario=scenario_file(tmp_path, start_relative_m=[0.0, 0.0, 0.2]))
     assert rig.connected()
@@ -171,10 +203,13 @@ def test_outcome_once_at_the_end_of_a_drop_onto_the_platform(make_rig, tmp_path)
     assert len(rig.got["outcome"]) == 1
     assert rig.sim.plant.t == t_end  # stopped advancing
     out = json.loads(rig.got["outcome"][0].data)
-    assert set(out) == {"kind", "time", "reason"}
+    assert {"kind", "time", "reason", "start_time_s", "min_clearance_m", "position_error_m",
+            "velocity_error_mps", "attitude_error_deg", "tilt_error_deg"} <= set(out)
     # a free fall of 0.125 m (0.2 m less the hull's c = 0.075) reaches about 1.5 m/s: too fast
     assert out["kind"] == "crashed" and "contact speed" in out["reason"], out
-    assert out["time"] == pytest.approx(t_end)
+    assert out["velocity_error_mps"] == pytest.approx(math.sqrt(2 * 9.81 * 0.125), rel=0.1)
+    assert out["time"] == pytest.approx(t_end - out["start_time_s"])
+    assert out["start_time_s"] == pytest.approx(rig.sim.plant.i0 * rig.sim.plant.h)  # the reset released it
 
 
 def test_camera_image_and_info(make_rig):

@@ -11,16 +11,25 @@ sensor messages that fell due at that step, all stamped with the plant's time.
 - Lockstep: a control period k is the sim-time interval [k dt, (k + 1) dt). The plant stops at
   t_k = k dt (``/clock`` and the sensors of t_k are out) and waits. The first ``/ardrone/cmd_vel``
   received while it waits (the newest, if several arrive before the next tick) is the command of
-  period k: it is sent with t_issue = t_k and the plant advances exactly dt, then waits again.
+  period k: it is sent with t_issue = t_k and the plant advances to t_(k+1), then waits again.
   ``real_time_factor`` is ignored. Once the node flies on its own (motors cut, or landing) no
   command can change the plant, so it runs freely, paced as in free run.
+- Hold (``hold_until_command``, default on): until the first ``/ardrone/cmd_vel`` that is not
+  hover, the drone is held on station at the scenario's start relative to the moving platform
+  (:meth:`Plant.hold_step`), as an operator would hold it before starting the landing, and time
+  runs freely (paced as in free run, also in lockstep: nothing commands the plant yet). The
+  scenario's clock (robot trajectory, timeout, outcome times) starts at that command, so a
+  graph that takes seconds to come up flies the scenario as written.
 
 Commands: ``/ardrone/cmd_vel`` through :func:`cmd_vel_to_command` with ``limits.*`` (all-zero =
 hover = zero u_q; a non-finite field drops the message); ``/ardrone/reset`` cuts the motors (the
 emergency toggle; for good); ``/ardrone/land`` commands zdot = -0.3 m/s and ignores cmd_vel from
 then on: the flight ends at the first contact (the plant's judgement), and the motors are cut
 there; ``/ardrone/takeoff`` is logged only (the scenario starts airborne). When the plant reports
-an outcome, ``/sim/outcome`` (JSON: kind, time, reason) goes out once and the node stops advancing.
+an outcome, ``/sim/outcome`` goes out once and the node stops advancing: JSON with kind, time and
+reason, the scenario's start on the plant clock (``start_time_s``), ``min_clearance_m`` and
+``motors_off_time_s`` as uav-landing-sim reports them, and the touchdown figures
+(:func:`touchdown_metrics`). Times are scenario time (since the start) unless named otherwise.
 
 Model values come from the package's ardrone_pioneer.yaml (file, not parameters); ``sim.*`` and
 ``sensors.*`` are declared from their schemas with sim.yaml / estimators.yaml as defaults.
@@ -35,6 +44,7 @@ import time
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
@@ -48,6 +58,7 @@ from uav_landing.models.camera import CameraModel
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
                                       spin_node, ThrottledWarner)
 from uav_landing.params import SensorParams, SimParams, config_dir, load_model_params, read_ros_yaml
+from uav_landing.sim.closed_loop import touchdown_metrics
 from uav_landing.sim.plant import Plant
 from uav_landing.sim.render import render_camera_image
 from uav_landing.sim.scenario import load_scenario, scenarios_dir
@@ -58,6 +69,10 @@ TICK_S = 0.005
 MAX_CATCH_UP_S = 0.1
 LAND_ZDOT = -0.3
 BASE, CAM, WORLD, ROBOT = "ardrone_base_link", "ardrone_base_frontcam", "odom", "pioneer/base_link"
+
+
+def _range(lo: float, hi: float) -> FloatingPointRange:
+    return FloatingPointRange(from_value=lo, to_value=hi, step=0.0)
 
 
 def _stamp(t: float):
@@ -85,11 +100,22 @@ class SimPlant(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
-        self.declare_parameter("scenario", str(scenarios_dir() / "paper.yaml"))
-        self.declare_parameter("real_time_factor", 1.0)
-        self.declare_parameter("lockstep", False)
-        self.declare_parameter("render_camera", True)
-        self.declare_parameter("camera_rate_hz", 30.0)
+        ro = dict(read_only=True)
+        self.declare_parameter("scenario", str(scenarios_dir() / "paper.yaml"), ParameterDescriptor(
+            description="scenario YAML file (config/scenarios/ format) that the plant flies", **ro))
+        self.declare_parameter("real_time_factor", 1.0, ParameterDescriptor(
+            description="[-] sim time per wall time in free run; 0 = one control period per tick, "
+                        "as fast as the node spins", floating_point_range=[_range(0.0, 100.0)], **ro))
+        self.declare_parameter("lockstep", False, ParameterDescriptor(
+            description="advance one control period per /ardrone/cmd_vel received (results do not "
+                        "depend on CPU speed); the hold before the start runs freely", **ro))
+        self.declare_parameter("hold_until_command", True, ParameterDescriptor(
+            description="hold the drone on station at the scenario's start (moving with the "
+                        "platform) until the first cmd_vel that is not hover", **ro))
+        self.declare_parameter("render_camera", True, ParameterDescriptor(
+            description="render and publish the front camera image and camera_info", **ro))
+        self.declare_parameter("camera_rate_hz", 30.0, ParameterDescriptor(
+            description="[Hz] front camera frame rate", floating_point_range=[_range(1.0, 120.0)], **ro))
         sim = declare_from_schema(self, SimParams, "sim.", read_ros_yaml(config_dir() / "sim.yaml", NAME).get("sim", {}), ["sim"])
         sensors = declare_from_schema(self, SensorParams, "sensors.", read_ros_yaml(
             config_dir() / "estimators.yaml", NAME).get("sensors", {}), ["sensors"])
@@ -97,6 +123,7 @@ class SimPlant(Node):
         g = lambda name: self.get_parameter(name).value  # noqa: E731
         self.rtf = float(g("real_time_factor"))
         self.lockstep = bool(g("lockstep"))
+        self.holding = bool(g("hold_until_command"))
         self.render = bool(g("render_camera"))
         scenario = load_scenario(g("scenario"))
         self.plant = Plant(scenario, load_model_params(config_dir() / "ardrone_pioneer.yaml"), sim)
@@ -141,22 +168,28 @@ class SimPlant(Node):
         if self.motors_cut or self.landing or self.outcome is not None:
             return
         u_q = cmd_vel_to_command(fields[0:3], fields[3:6], self.limits)
+        if self.holding:
+            if not any(u_q):
+                return  # hover: still held on station
+            self.holding = False
+            self.get_logger().info(f"released at t = {self.plant.t:.3f} s: the scenario starts")
         self.n_commands += 1
         if self.lockstep:
             self._pending = u_q
         else:
-            self.plant.send(np.array(u_q), self.plant.t)
+            self.plant.send(np.array(u_q), self.plant.t_scenario)
 
     def _on_reset(self, _msg: Empty) -> None:
         if not self.motors_cut and self.outcome is None:
             self.motors_cut = True
-            self.plant.cut_motors(self.plant.t)
+            self.holding = False
+            self.plant.cut_motors(self.plant.t_scenario)
             self.get_logger().info(f"reset: motors off at t = {self.plant.t:.3f} s")
 
     def _on_land(self, _msg: Empty) -> None:
         if not (self.motors_cut or self.landing) and self.outcome is None:
-            self.landing = True
-            self.plant.send(np.array([LAND_ZDOT, 0.0, 0.0, 0.0]), self.plant.t)
+            self.landing, self.holding = True, False
+            self.plant.send(np.array([LAND_ZDOT, 0.0, 0.0, 0.0]), self.plant.t_scenario)
             self.get_logger().info(f"land at t = {self.plant.t:.3f} s: descending at {-LAND_ZDOT} m/s until contact")
 
     # -- time --------------------------------------------------------------------------------
@@ -164,12 +197,12 @@ class SimPlant(Node):
         now = time.monotonic()
         elapsed = 0.0 if self._last_wall is None else now - self._last_wall
         self._last_wall = now
-        if self.lockstep and not (self.motors_cut or self.landing):
+        if self.lockstep and not (self.motors_cut or self.landing or self.holding):
             if self._pending is None:
                 return 0
-            self.plant.send(np.array(self._pending), self.plant.t)
+            self.plant.send(np.array(self._pending), self.plant.t_scenario)
             self._pending = None
-            return self.n_period
+            return self.n_period - self.plant.i % self.n_period  # to the next period's start
         if self.rtf <= 0.0:
             return self.n_period
         self._budget = min(self._budget + self.rtf * elapsed, MAX_CATCH_UP_S)
@@ -181,6 +214,10 @@ class SimPlant(Node):
         if self.outcome is not None:
             return
         for _ in range(self._steps_this_tick()):
+            if self.holding:
+                self.plant.hold_step()
+                self._publish_step()
+                continue
             outcome = self.plant.step()
             self._publish_step()
             if outcome is not None:
@@ -192,9 +229,13 @@ class SimPlant(Node):
         if self.plant.motors_on and not self.motors_cut:
             self.motors_cut = True
             self.plant.cut_motors(self.plant.t)  # at contact (the node stops advancing anyway)
-        self.outcome_pub.publish(String(data=json.dumps(
-            {"kind": outcome.kind, "time": outcome.time_s, "reason": outcome.reason})))
-        self.get_logger().info(f"outcome: {outcome.kind} at t = {outcome.time_s:.3f} s {outcome.reason}")
+        plant = self.plant
+        report = {"kind": outcome.kind, "time": outcome.time_s, "reason": outcome.reason,
+                  "start_time_s": plant.i0 * plant.h, "min_clearance_m": plant.min_clearance,
+                  "motors_off_time_s": plant.motors_off_time,
+                  **touchdown_metrics(plant.scenario, plant.model_params, outcome, plant.x_q, plant.x_m)}
+        self.outcome_pub.publish(String(data=json.dumps(report)))
+        self.get_logger().info(f"outcome: {outcome.kind} {outcome.time_s:.3f} s after the start {outcome.reason}")
 
     # -- output ------------------------------------------------------------------------------
     def _publish_step(self) -> None:

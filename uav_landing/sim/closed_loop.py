@@ -121,19 +121,27 @@ class FlightResult:
             "periods": int(len(p.t)),
             "ignored_disturbances": self.scenario.ignored_by_perfect_feedback(),
         }
-        if touched and o.contact is not None:
-            geometry = PlatformGeometry.from_params(self.scenario.platform)
-            P_p, R_p = geometry.pose(self.x_m_end)
-            R_q = euler_to_R(self.x_q_end[6:9])
-            target = geometry.landing_target(self.x_m_end, mp.superellipsoid.c)
-            m.update({
-                "position_error_m": float(np.linalg.norm(self.x_q_end[0:3] - target)),
-                "velocity_error_mps": o.contact.relative_speed,
-                "attitude_error_deg": math.degrees(rotation_angle(R_p.T @ R_q)),
-                "tilt_error_deg": o.contact.tilt_deg,
-                "contact_point_platform_m": [float(v) for v in o.contact.point_platform],
-            })
+        if touched:
+            m.update(touchdown_metrics(self.scenario, mp, o, self.x_q_end, self.x_m_end))
         return m
+
+
+def touchdown_metrics(scenario: Scenario, model_params: ModelParams, outcome: Outcome,
+                      x_q: np.ndarray, x_m: np.ndarray) -> dict[str, Any]:
+    """The touchdown figures of an outcome, against the platform (its landing target c above the
+    surface, its attitude, the contact's relative speed and tilt); empty without a contact."""
+    if outcome.contact is None:
+        return {}
+    geometry = PlatformGeometry.from_params(scenario.platform)
+    _, R_p = geometry.pose(x_m)
+    target = geometry.landing_target(x_m, model_params.superellipsoid.c)
+    return {
+        "position_error_m": float(np.linalg.norm(x_q[0:3] - target)),
+        "velocity_error_mps": outcome.contact.relative_speed,
+        "attitude_error_deg": math.degrees(rotation_angle(R_p.T @ euler_to_R(x_q[6:9]))),
+        "tilt_error_deg": outcome.contact.tilt_deg,
+        "contact_point_platform_m": [float(v) for v in outcome.contact.point_platform],
+    }
 
 
 def run(scenario: Scenario, model_params: ModelParams, sim_params: SimParams,

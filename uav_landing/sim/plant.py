@@ -176,6 +176,8 @@ class Plant:
                                     np.random.default_rng(scenario.seed))
 
         self.i = 0
+        self.i0 = 0
+        """The physics step at which the scenario's time starts (after :meth:`hold_step`)."""
         u_m = scenario.robot_input(0.0)
         self.x_m = MobileRobotModel.state(np.zeros(3), attitude_on_ground(self.n_ground, 0.0), u_m)
         self.u_m = u_m
@@ -194,29 +196,67 @@ class Plant:
         self.u_applied: np.ndarray | None = u_trim.copy()  # None: motors off
         self._queue: list[tuple[int, np.ndarray | None]] = []  # (effective step, command or None = off)
         self._cut = False
+        self._hold_velocity: np.ndarray | None = None
         self.motors_off_time: float | None = None
         self.min_clearance: float | None = None
         self._track_clearance()
 
     @property
     def t(self) -> float:
+        """Plant time [s], counting the hold before the scenario's start."""
         return self.i * self.h
+
+    @property
+    def t_scenario(self) -> float:
+        """Time since the scenario's start [s]: the robot's trajectory, the timeout and outcomes count from it."""
+        return (self.i - self.i0) * self.h
+
+    def hold_step(self) -> None:
+        """One physics step before the scenario starts: the drone held on station.
+
+        The robot drives its first segment's (v, omega); the drone keeps the scenario's start
+        pose relative to the platform (``quad.start_relative_m`` in the robot-heading frame,
+        ``start_yaw_deg``), moving with it in the start's steady flight attitude, as if an
+        operator had flown it there and held it. Its velocity is the station's, so the sensors
+        stay consistent (optical flow, altitude and marker agree). The scenario's clock does
+        not run: the first :meth:`step` after a hold starts it, from the held state, with the
+        trim command that holds it. Only before the first :meth:`step`.
+        """
+        if self.i != self.i0:
+            raise RuntimeError("hold_step after the scenario started")
+        q = self.scenario.quad
+        self.x_m = MobileRobotModel.step(self.x_m, self.scenario.robot_input(0.0), self.h)
+        self.u_m = self.scenario.robot_input(0.0)
+        psi_m = float(self.x_m[8])
+        P_p, _ = self.geometry.pose(self.x_m)
+        P = P_p + rot_z(psi_m) @ np.asarray(q.start_relative_m)
+        V = (P - self.x_q[0:3]) / self.h
+        if self._hold_velocity is None or np.linalg.norm(V - self._hold_velocity) > 1e-3:  # re-trim per mm/s
+            self.x_q, self.u_applied = trim(self.quad, P, V, psi_m + math.radians(q.start_yaw_deg), self.wind_const)
+            self._hold_velocity = V
+        else:
+            self.x_q = self.x_q.copy()
+            self.x_q[0:3] = P
+            self.x_q[8] = psi_m + math.radians(q.start_yaw_deg)
+        self.x_q[11] = self.u_m[1]  # turning with the robot (about z: the ground's tilt is small)
+        self.i += 1
+        self.i0 = self.i
 
     @property
     def motors_on(self) -> bool:
         return self.u_applied is not None
 
     def _effective_step(self, t_issue: float) -> int:
-        return math.ceil((t_issue + self.latency_s) / self.h - 1e-9)
+        return math.ceil((t_issue + self.latency_s) / self.h - 1e-9) + self.i0
 
     def send(self, u_q: np.ndarray, t_issue: float) -> None:
-        """Command u_q, issued at t_issue; it takes effect latency_s later (the previous one holds)."""
+        """Command u_q, issued at t_issue (scenario time); it takes effect latency_s later (the previous one holds)."""
         if self._cut:
             raise RuntimeError("the motors were cut: they stay off")
         self._queue.append((self._effective_step(t_issue), np.array(u_q, dtype=float)))
 
     def cut_motors(self, t_issue: float) -> None:
-        """Motors off from t_issue + latency_s, for good."""
+        """Motors off from t_issue + latency_s (scenario time), for good."""
         self._cut = True
         self._queue.append((self._effective_step(t_issue), None))
 
@@ -246,7 +286,7 @@ class Plant:
         while self._queue and self._queue[0][0] <= self.i:
             self.u_applied = self._queue.pop(0)[1]
             if self.u_applied is None:
-                self.motors_off_time = self.t
+                self.motors_off_time = self.t_scenario
         wind = self.wind()
         if self.motors_on:
             self.x_q = self.quad.step(self.x_q, self.u_applied, wind=wind)
@@ -254,10 +294,10 @@ class Plant:
             self.x_q = self.quad_off.step(self.x_q, np.zeros(4), wind=wind)
         if not np.all(np.isfinite(self.x_q)):
             raise FloatingPointError(f"plant state not finite at t = {self.t:.3f} s")
-        for u_m, dt in self.scenario.robot_pieces(self.t, self.t + self.h):
+        for u_m, dt in self.scenario.robot_pieces(self.t_scenario, self.t_scenario + self.h):
             self.x_m = MobileRobotModel.step(self.x_m, u_m, dt)
         self.i += 1
-        self.u_m = self.scenario.robot_input(self.t)
+        self.u_m = self.scenario.robot_input(self.t_scenario)
         self.gust.step()
         self._track_clearance()
         return self.judge()
@@ -292,8 +332,8 @@ class Plant:
         tilt = _angle_deg(euler_to_R(self.x_q[6:9])[:, 2], E3)
         if tilt > TIP_OVER_DEG:
             return self._crash(f"tipped over ({tilt:.0f} deg from vertical)")
-        if self.i >= self.n_steps_total:
-            return Outcome("timeout", self.t)
+        if self.i - self.i0 >= self.n_steps_total:
+            return Outcome("timeout", self.t_scenario)
         return None
 
     def _judge_contact(self, c: Contact) -> Outcome:
@@ -307,7 +347,7 @@ class Plant:
             why.append(f"contact speed {c.relative_speed:.2f} m/s > {lim.max_speed_mps:g} m/s")
         if c.tilt_deg > lim.max_tilt_deg:
             why.append(f"tilt {c.tilt_deg:.1f} deg from the platform normal > {lim.max_tilt_deg:g} deg")
-        return Outcome("crashed" if why else "landed", self.t, "; ".join(why), c)
+        return Outcome("crashed" if why else "landed", self.t_scenario, "; ".join(why), c)
 
     def _crash(self, reason: str) -> Outcome:
-        return Outcome("crashed", self.t, reason, self.contact())
+        return Outcome("crashed", self.t_scenario, reason, self.contact())

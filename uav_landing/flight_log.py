@@ -1,0 +1,234 @@
+"""A flight through the node graph as its topics tell it, and the figures computed from it.
+
+:class:`FlightLog` takes the graph's messages in the order they arrived (:meth:`FlightLog.feed`),
+live from the stack runner's subscriptions or read back from a recorded bag, and
+:func:`flight_metrics` turns the log into the same figures ``uav-landing-sim`` prints. The stack
+runner and ``uav-landing-report`` share this code, so a bag reproduces the live summary exactly.
+
+Times: message stamps are the plant's clock (``/clock``), which runs from the moment sim_plant
+starts; the scenario starts later, when the drone is released from its hold
+(``/sim/outcome`` ``start_time_s``). Every time in the figures is scenario time, as in
+uav-landing-sim. The touchdown figures (position, velocity, attitude and tilt errors,
+``min_clearance_m``) are the plant's own judgement at its physics step, from ``/sim/outcome``:
+the graph samples the ground truth far too coarsely to recompute them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from uav_landing.nodes.common import rotation_of, stamp_s
+
+FLYING = ("APPROACH", "LANDING")
+
+TOPICS: dict[str, str] = {
+    "/sim/quad_state": "nav_msgs/msg/Odometry",
+    "/sim/platform_state": "nav_msgs/msg/Odometry",
+    "/uav_landing/quad_state": "nav_msgs/msg/Odometry",
+    "/uav_landing/platform_state": "nav_msgs/msg/Odometry",
+    "/uav_landing/command": "geometry_msgs/msg/TwistStamped",
+    "/uav_landing/horizon": "std_msgs/msg/Int32",
+    "/uav_landing/status": "std_msgs/msg/String",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/uav_landing/marker_pose": "geometry_msgs/msg/PoseStamped",
+    "/sim/outcome": "std_msgs/msg/String",
+}
+"""The topics (and their types) a FlightLog reads."""
+
+
+def _R(q) -> np.ndarray:
+    R = rotation_of(q)
+    if isinstance(R, str):  # a zero quaternion reads as no rotation, a non-finite one as unknown
+        return np.eye(3) if R.startswith("zero") else np.full((3, 3), np.nan)
+    return R
+
+
+def _odom_row(m) -> tuple:
+    p, q, v, w = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear, m.twist.twist.angular
+    return (stamp_s(m.header.stamp), p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z)
+
+
+class FlightLog:
+    """The graph's messages of one flight, reduced to what the figures need."""
+
+    def __init__(self) -> None:
+        self.truth_q: list[tuple] = []
+        """Rows (t, P, quaternion xyzw, body velocity, body rates) of /sim/quad_state; likewise the others."""
+        self.truth_m: list[tuple] = []
+        self.est_q: list[tuple] = []
+        self.est_m: list[tuple] = []
+        self.commands: list[tuple] = []
+        """(stamp, controller state when sent, zdot, phi, theta, r) of /uav_landing/command."""
+        self.horizons: list[int] = []
+        self.status: list[tuple[float, str]] = []
+        """(plant time when received, state) of /uav_landing/status."""
+        self.solve_ms: list[float] = []
+        self.markers: list[float] = []
+        self.outcome: dict[str, Any] | None = None
+        self.state = "IDLE"
+        self._handlers = {
+            "/sim/quad_state": lambda m: self.truth_q.append(_odom_row(m)),
+            "/sim/platform_state": lambda m: self.truth_m.append(_odom_row(m)),
+            "/uav_landing/quad_state": lambda m: self.est_q.append(_odom_row(m)),
+            "/uav_landing/platform_state": lambda m: self.est_m.append(_odom_row(m)),
+            "/uav_landing/command": self._on_command,
+            "/uav_landing/horizon": lambda m: self.horizons.append(int(m.data)),
+            "/uav_landing/status": self._on_status,
+            "/diagnostics": self._on_diagnostics,
+            "/uav_landing/marker_pose": lambda m: self.markers.append(stamp_s(m.header.stamp)),
+            "/sim/outcome": self._on_outcome,
+        }
+
+    def feed(self, topic: str, msg: Any) -> None:
+        """One message as it arrived; topics outside :data:`TOPICS` are ignored."""
+        handler = self._handlers.get(topic)
+        if handler is not None:
+            handler(msg)
+
+    def now(self) -> float:
+        """The newest plant time seen in the state streams."""
+        return max(self.truth_q[-1][0] if self.truth_q else 0.0, self.est_q[-1][0] if self.est_q else 0.0)
+
+    def _on_command(self, m) -> None:
+        t = m.twist
+        self.commands.append((stamp_s(m.header.stamp), self.state, t.linear.z, t.angular.x, t.angular.y, t.angular.z))
+
+    def _on_status(self, m) -> None:
+        self.state = m.data
+        self.status.append((self.now(), m.data))
+
+    def _on_diagnostics(self, m) -> None:
+        if self.state not in FLYING:
+            return
+        for st in m.status:
+            for kv in st.values:
+                if kv.key == "solve_ms":
+                    try:
+                        v = float(kv.value)
+                    except ValueError:
+                        continue
+                    if math.isfinite(v):
+                        self.solve_ms.append(v)
+
+    def _on_outcome(self, m) -> None:
+        try:
+            self.outcome = json.loads(m.data)
+        except ValueError:
+            self.outcome = {"kind": "invalid", "time": None, "reason": m.data}
+
+
+def odom_offset(est: list[tuple], truth: list[tuple]) -> np.ndarray | None:
+    """World minus ``odom`` position at the first estimate with a ground-truth sample within 10 ms.
+
+    quad_estimator puts its origin where the drone is when it starts (at height h above the
+    ground), so its positions differ from the sim's world by a constant offset, fixed at that
+    instant; the error after it is the estimator's own.
+    """
+    if not est or not truth:
+        return None
+    T = np.array(sorted(truth))
+    for row in sorted(est):
+        j = int(np.argmin(np.abs(T[:, 0] - row[0])))
+        if abs(T[j, 0] - row[0]) <= 0.01:
+            return T[j, 1:4] - np.array(row[1:4])
+    return None
+
+
+def rms_errors(est: list[tuple], truth: list[tuple], t_end: float | None,
+               offset: np.ndarray | None = None) -> tuple[float | None, float | None]:
+    """RMS position [m] and attitude [deg] error of estimates (shifted by ``offset``) against the
+    ground truth at the nearest stamp (within 10 ms), up to plant time ``t_end``."""
+    if not est or not truth:
+        return None, None
+    shift = np.zeros(3) if offset is None else np.asarray(offset)
+    T = np.array(sorted(truth))
+    pos, att = [], []
+    for row in est:
+        t = row[0]
+        if t <= 0.0 or (t_end is not None and t > t_end + 1e-6):
+            continue
+        i = int(np.searchsorted(T[:, 0], t))
+        j = min((j for j in (i - 1, i) if 0 <= j < len(T)), key=lambda j: abs(T[j, 0] - t))
+        if abs(T[j, 0] - t) > 0.01:
+            continue
+        pos.append(float(np.sum((np.array(row[1:4]) + shift - T[j, 1:4]) ** 2)))
+        qa = type("Q", (), dict(zip("xyzw", row[4:8])))
+        qb = type("Q", (), dict(zip("xyzw", T[j, 4:8])))
+        R = _R(qa).T @ _R(qb)
+        att.append(math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))) ** 2)
+    if not pos:
+        return None, None
+    return math.sqrt(float(np.mean(pos))), math.sqrt(float(np.mean(att)))
+
+
+def flight_metrics(log: FlightLog, model_params: Any, scenario_name: str,
+                   failure: str | None = None) -> dict[str, Any]:
+    """The figures of ``uav-landing-sim`` (same keys), plus estimator errors, from a FlightLog."""
+    o = log.outcome or {"kind": "failed" if failure else "timeout", "time": None, "reason": failure}
+    kind = o.get("kind")
+    touched = kind in ("landed", "crashed")
+    t_out = o.get("time")
+    t0 = float(o.get("start_time_s") or 0.0)  # the scenario's start on the plant clock
+    t_end = None if t_out is None else t0 + float(t_out)
+    u_B = np.asarray(model_params.input_bounds.u_B)
+    flying = [c for c in log.commands if c[1] in FLYING]
+    U = np.array([c[2:6] for c in flying]) if flying else np.zeros((0, 4))
+    flying_status = [s for s in log.status if s[1] in FLYING]
+    periods = len(flying_status)
+    dt = model_params.dt
+    markers = np.sort(np.array(log.markers)) if log.markers else np.zeros(0)
+    seen = [t for t, _ in flying_status
+            if len(markers) and np.any((markers > t - dt - 1e-6) & (markers <= t + 1e-6))]
+    s = np.array(log.solve_ms)
+    m: dict[str, Any] = {
+        "scenario": scenario_name,
+        "outcome": kind,
+        "landed": kind == "landed",
+        "crash_reason": o.get("reason") if kind == "crashed" else None,
+        "failure": failure,
+        "flight_time_s": float(t_out) if t_out is not None else log.now() - t0,
+        "touchdown_time_s": float(t_out) if touched and t_out is not None else None,
+        "motors_off_time_s": o.get("motors_off_time_s"),
+        "position_error_m": o.get("position_error_m"),
+        "velocity_error_mps": o.get("velocity_error_mps"),
+        "attitude_error_deg": o.get("attitude_error_deg"),
+        "tilt_error_deg": o.get("tilt_error_deg"),
+        "contact_point_platform_m": o.get("contact_point_platform_m"),
+        "min_clearance_m": o.get("min_clearance_m"),
+        "input_bound_max": float(np.max(np.abs(U) / u_B)) if len(U) else None,
+        "marker_in_view_fraction": float(len(seen) / periods) if periods else 0.0,
+        "marker_lost_before_touchdown_s": (float(t_end - max(seen)) if touched and seen and t_end is not None
+                                           else None),
+        "solve_ms": {"median": float(np.median(s)), "p95": float(np.percentile(s, 95)),
+                     "max": float(np.max(s))} if len(s) else None,
+        "horizons": list(log.horizons),
+        "periods": periods,
+        "ignored_disturbances": [],
+        "start_time_s": t0,
+    }
+    offset = odom_offset(log.est_q, log.truth_q)
+    qp, qa = rms_errors(log.est_q, log.truth_q, t_end, offset)
+    mp, _ = rms_errors(log.est_m, log.truth_m, t_end, offset)
+    m["estimator"] = {"quad_position_rms_m": qp, "quad_attitude_rms_deg": qa, "platform_position_rms_m": mp,
+                      "odom_offset_m": None if offset is None else [float(v) for v in offset],
+                      "quad_samples": len(log.est_q), "platform_samples": len(log.est_m)}
+    return m
+
+
+def summary(m: dict[str, Any]) -> str:
+    """The uav-landing-sim summary of :func:`flight_metrics`, with the estimator errors."""
+    from uav_landing.sim.cli import format_summary
+
+    text = format_summary(m)
+    e = m["estimator"]
+    f = lambda v, fmt, u: "-" if v is None else f"{v:{fmt}}{u}"  # noqa: E731
+    text += (f"\nestimators    quad position RMS {f(e['quad_position_rms_m'], '.3f', ' m')} (odom aligned at "
+             f"its start), attitude RMS {f(e['quad_attitude_rms_deg'], '.2f', ' deg')}; platform position RMS "
+             f"{f(e['platform_position_rms_m'], '.3f', ' m')}")
+    if m.get("failure"):
+        text += f"\nfailure       {m['failure']}"
+    return text
