@@ -1,7 +1,8 @@
 """driver_bridge (topic mode): u_q in physical units -> ardrone_autonomy's normalised cmd_vel.
 
 The only node that knows the drone's normalisation and signs (:mod:`uav_landing.drivers.ardrone`).
-A fixed-rate timer sends the newest command, or hover when the watchdog (on the node's clock, so
+Each fresh command is forwarded on arrival; a fixed-rate timer resends the newest one (the
+drone wants a command every 50 ms or less), or hover when the watchdog (on the node's clock, so
 ``use_sim_time`` holds) has seen nothing valid within command_timeout_s. COMPLETE cuts the motors
 once; ABORT hovers, then lands. Either latches hover until a new manoeuvre (APPROACH or LANDING).
 """
@@ -67,6 +68,10 @@ class DriverBridge(Node):
             return
         self._u_q = u_q
         self.watchdog.feed()
+        if self.latched is None:
+            # At once, not at the next resend tick: up to 1/rate_hz of delay on every command
+            # is a delay the controller's model does not know about.
+            self._send()
 
     def _on_status(self, msg: String) -> None:
         status = msg.data.strip().upper()

@@ -32,7 +32,7 @@ from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
 
 from uav_landing.geometry import R_to_euler
-from uav_landing.models import MobileRobotModel
+from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, rotation_of, spin_node,
                                       stamp_s, ThrottledWarner)
@@ -43,6 +43,7 @@ FRAME_ID = "odom"
 HOVER = np.zeros(4)
 FLYING = ("APPROACH", "LANDING")
 STREAMS = ("quad_state", "platform_state", "platform_input")
+MAX_EXTRAPOLATION_S = 0.1  # an estimate is predicted to the tick at most this far (older: as is)
 
 
 def _finite(*values) -> bool:
@@ -87,12 +88,17 @@ class NmpcControllerNode(Node):
             description="[s] an estimate older than this (header stamp vs node clock) means hover",
             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0, step=0.0)]))
         self.controller = NmpcController(self.model, self.mpc)
+        self.quad_model = QuadrotorModel.from_params(self.model)
         self.K_max = self.mpc.horizon.K_max
         self.warner = ThrottledWarner(self.get_logger().warning)
         self.state = "IDLE"
         self.est: dict[str, tuple[float, np.ndarray]] = {}  # stream -> (stamp [s], value)
         self.dropped = {s: 0 for s in STREAMS}
         self.last = None  # the last ControlOutput
+        # u_q(1) of the last solve: it is meant for the next period (the OCP flies u_q(0), the
+        # command already applied, during this one), so it is sent at the next tick, not now.
+        self.pending: np.ndarray | None = None
+        self.sent = HOVER.copy()  # the command published at the last tick: what flies until this one
 
         self.cmd_pub = self.create_publisher(TwistStamped, "/uav_landing/command", COMMAND_QOS)
         self.status_pub = self.create_publisher(String, "/uav_landing/status", COMMAND_QOS)
@@ -128,8 +134,25 @@ class NmpcControllerNode(Node):
                if not abs(a) <= limit]  # a stamp far in the future is as wrong as an old one
         return f"stale estimates (> {limit:.2f} s): " + ", ".join(bad) if bad else None
 
-    def _estimates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return tuple(self.est[s][1] for s in STREAMS)
+    def _estimates(self, u_flying: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The estimates, each predicted from its stamp to the node clock's now.
+
+        The OCP's x(0) is the state at this tick. quad_state arrives at 50 Hz and platform_state
+        at the camera's rate, so the newest is up to a few tens of ms old; at 1-2 m/s near the
+        platform that is centimetres, which the controller would otherwise fly into. The quad
+        is predicted with the model and ``u_flying`` (None: as they are), the robot with its u_m.
+        """
+        (t_q, x_q), (t_m, x_m), (_, u_m) = (self.est[s] for s in STREAMS)
+        if u_flying is None:
+            return x_q, x_m, u_m
+        now = self.get_clock().now().nanoseconds * 1e-9
+        dt_q, dt_m = now - t_q, now - t_m
+        if 0.0 < dt_q <= MAX_EXTRAPOLATION_S:
+            x_q = self.quad_model.step(x_q, u_flying, dt=dt_q,
+                                       substeps=max(1, math.ceil(dt_q / 0.01)))
+        if 0.0 < dt_m <= MAX_EXTRAPOLATION_S:
+            x_m = MobileRobotModel.step(x_m, u_m, dt_m)
+        return np.asarray(x_q, dtype=float), np.asarray(x_m, dtype=float), u_m
 
     # -- services ----------------------------------------------------------------------------
     def _on_start(self, _req, res: Trigger.Response) -> Trigger.Response:
@@ -143,14 +166,14 @@ class NmpcControllerNode(Node):
                 reason = str(exc)
         res.success, res.message = reason is None, reason or "started: APPROACH"
         if reason is None:
-            self.state, self.last = "APPROACH", None
+            self.state, self.last, self.pending = "APPROACH", None, None
             self.get_logger().info("manoeuvre started")
         else:
             self.get_logger().warning(f"~/start refused: {reason}")
         return res
 
     def _on_abort(self, _req, res: Trigger.Response) -> Trigger.Response:
-        self.state = "ABORT"
+        self.state, self.pending = "ABORT", None
         self.get_logger().warning("aborted: hover (the bridge lands)")
         res.success, res.message = True, "ABORT: hover"
         return res
@@ -158,26 +181,35 @@ class NmpcControllerNode(Node):
     # -- the period --------------------------------------------------------------------------
     def _tick(self) -> None:
         now = self.get_clock().now()
+        stamp = now.to_msg()
         ages = self._ages()
         reason = self._stale_reason(ages)
-        u, out = HOVER, None
-        if self.state in FLYING:
-            if reason is not None:
-                self.warner.warn("stale", f"hovering in {self.state}: {reason}")
-                self.controller.u_applied = HOVER.copy()  # what the drone is really flying now
-            else:
-                out = self.last = self.controller.step(*self._estimates())
-                if out.K_opt == 0:
-                    self.state = "COMPLETE"
-                else:
-                    u = out.u_q
-                    if out.K_opt < self.K_max:
-                        self.state = "LANDING"
-        stamp = now.to_msg()
+        flying = self.state in FLYING and reason is None
+        if self.state in FLYING and reason is not None:
+            self.warner.warn("stale", f"hovering in {self.state}: {reason}")
+            self.pending = None
+        # The command of this period goes out first, before the solve: it is what the previous
+        # solve planned for now (its u_q(1)), which the OCP below fixes as u_q(0). Publishing it
+        # only after the solve (tens of ms), or sending the new u_q(1) at once (a period
+        # early), flies every command late or early, and the loop does not survive either.
+        u = self.pending if flying and self.pending is not None else HOVER
+        estimates = self._estimates(self.sent) if flying else None  # predicted with what flew since the last tick
         cmd = TwistStamped()
         cmd.header.stamp, cmd.header.frame_id = stamp, "ardrone_base_link"
         cmd.twist.linear.z, cmd.twist.angular.x, cmd.twist.angular.y, cmd.twist.angular.z = (float(v) for v in u)
         self.cmd_pub.publish(cmd)
+        self.sent = np.array(u, dtype=float)
+        self.controller.u_applied = self.sent.copy()  # what the drone flies from now on
+        out = None
+        self.pending = None
+        if flying:
+            out = self.last = self.controller.step(*estimates)
+            if out.K_opt == 0:
+                self.state = "COMPLETE"
+            else:
+                self.pending = np.array(out.u_q, dtype=float)
+                if out.K_opt < self.K_max:
+                    self.state = "LANDING"
         self.status_pub.publish(String(data=self.state))
         if out is not None or self.state == "COMPLETE":
             self.horizon_pub.publish(Int32(data=int(out.K_opt) if out is not None else 0))
