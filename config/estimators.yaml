@@ -35,6 +35,10 @@ quad_estimator:
       attitude_std_rad: [0.0087, 0.0087, 0.0175]
       rate_std_radps: 0.003          # white 0.002 rad/s plus room for the bias walk
       altitude_std_m: 0.025          # 0.02 m, plus surface roughness and the platform's edge
+      # Over the platform the sonar sees its surface, 0.3-0.5 m above the ground: far outside
+      # 4 sigma once the filter has settled (sigma_z is a few cm), so those ranges are gated
+      # out, as the paper ignores the altimeter there; a wrong start (sigma 1 m) is not.
+      altitude_gate_sigma: 4.0
       velocity_std_mps: [0.06, 0.06, 0.12]
       # Start: a level hover guess, 1 m in position, 1 m/s, 0.2 rad (0.5 rad in yaw), 0.5 rad/s.
       initial_std: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2, 0.5, 0.5, 0.5, 0.5]

@@ -183,3 +183,20 @@ def test_angle_means_and_residuals_take_the_short_way_round():
     m = angle_mean([0])(sig, np.full(4, 0.25))
     assert abs(wrap(m[0] - math.pi)) < 1e-12
     assert angle_residual([0])(np.array([3.1]), np.array([-3.1]))[0] == pytest.approx(6.2 - 2 * math.pi)
+
+
+def test_a_range_to_something_else_than_the_ground_is_gated_out(flight, model_params, params):
+    """Over the platform the sonar sees a surface 0.3-0.5 m above the ground: not fused once settled;
+    the same jump from an unsettled start (sigma_z = 1 m) is fused."""
+    *_, ukf = run(flight, model_params, params)
+    n_ground = flight[2]
+    t = ukf.t + 0.01
+    x = ukf.state
+    h = (n_ground @ x[0:3]) / n_ground[2]  # the height above the ground the filter believes
+    before = ukf.dropped["altitude.gated"]
+    assert not ukf.update_altitude(t, h - 0.4, surface=(np.zeros(3), n_ground))
+    assert ukf.dropped["altitude.gated"] == before + 1
+    assert ukf.update_altitude(t, h + 0.02, surface=(np.zeros(3), n_ground))  # noise passes
+    fresh = QuadUKF(QuadrotorModel.from_params(model_params), params, x, t0=t)  # P0: 1 m in z
+    assert fresh.update_altitude(t, h - 0.4, surface=(np.zeros(3), n_ground))
+    assert fresh.state[2] < x[2] - 0.3

@@ -7,7 +7,9 @@ driven by the applied command u_q, integrated over each variable step by the mod
 - IMU: the reported orientation as ZYX Euler angles and the body rates, z = [euler_q, omega_q];
   the specific force is not fused: the model already predicts the acceleration from the
   commanded thrust, and the accelerometer adds little beyond that but its vibration noise and bias.
-- altitude: the vertical range to the surface below, h = z_q - z_s(x_q, y_q). The caller names
+- altitude: the vertical range to the surface below, h = z_q - z_s(x_q, y_q), gated: a range
+  whose innovation is beyond ``altitude_gate_sigma`` sigma is dropped (``altitude.gated``),
+  since a sonar that suddenly sees something else (the platform) is not noise. The caller names
   the surface: a height (a level floor), or a plane (point, normal), e.g. the ground, or the
   platform plane estimated by UKF 2 when the drone is over the platform; ``surface_var`` adds
   the surface's own uncertainty along z to the measurement noise.
@@ -95,6 +97,9 @@ class QuadUKF(TimedUKF):
         point, normal = np.asarray(point, dtype=float), np.asarray(normal, dtype=float)
         if not self._accept("altitude", t, range_m, point, normal, surface_var):
             return False
+        if abs(normal[2]) < 1e-6:  # a vertical "floor": no height above it
+            self.dropped["altitude.rejected"] += 1
+            return False
 
         def hx(x: np.ndarray) -> np.ndarray:
             # height of the plane n . (X - point) = 0 above (x_q, y_q)
@@ -102,6 +107,16 @@ class QuadUKF(TimedUKF):
             return np.array([x[2] - z_s])
 
         R = np.array([[self.params.altitude_std_m ** 2 + surface_var]])
+        gate = self.params.altitude_gate_sigma
+        if gate > 0.0:
+            # hx is linear: S = H P H^T + R exactly, no sigma points needed.
+            H = np.zeros(len(self.ukf.x))
+            H[0:3] = normal[0] / normal[2], normal[1] / normal[2], 1.0
+            nu = range_m - float(hx(self.ukf.x)[0])
+            S = float(H @ self.ukf.P @ H) + float(R[0, 0])
+            if nu * nu > gate * gate * S:
+                self.dropped["altitude.gated"] += 1
+                return False
         return self._update("altitude", np.array([range_m], dtype=float), R, hx)
 
     def update_velocity(self, t: float, v_body: Any) -> bool:

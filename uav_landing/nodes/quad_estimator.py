@@ -7,10 +7,13 @@ Message stamps drive the filter (``header.stamp``), the node clock (``use_sim_ti
   (0, 0, h) with h the last altitude range received before it (0 if none), zero velocity, P0
   from ``ukf.initial_std``; the command is the last ``command_applied`` seen, else all-zero
   (the drone's hover). Velocity messages before the start are not fused.
-- Altitude: fused as the vertical range to a level floor at ``altitude.surface_height_m``
-  (the ground, z = 0 in ``odom``). Over the platform this is wrong: the sonar then sees the
-  platform (the paper ignores the altimeter there); ranges beyond ``altitude.max_range_m`` (or
-  the message's own ``max_range``) are ignored.
+- Altitude: fused as the vertical range to the ground, a plane through (0, 0,
+  ``altitude.surface_height_m``) in ``odom`` (the point below the drone at the start) rising by
+  ``altitude.ground_slope_deg`` towards ``altitude.ground_slope_heading_deg`` (odom heading,
+  0 = +x, counter-clockwise); level by default. Over the platform the sonar sees the platform:
+  those ranges fail the filter's innovation gate (``ukf.altitude_gate_sigma``) and are not fused,
+  as the paper ignores the altimeter there. Ranges beyond ``altitude.max_range_m`` (or the
+  message's own ``max_range``) are ignored.
 - IMU: orientation and body rates are fused; the specific force is not (QuadUKF's choice), so
   its fields are not checked. A message whose orientation covariance starts with -1 (REP 145:
   no orientation) is dropped.
@@ -46,6 +49,7 @@ from sensor_msgs.msg import Imu, Range
 from uav_landing.estimation import QuadUKF
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import QuadrotorModel
+from uav_landing.models.mobile_robot import ground_normal
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, spin_node, stamp_s,
                                       ThrottledWarner)
 from uav_landing.params import (LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
@@ -86,8 +90,12 @@ class QuadEstimatorNode(Node):
         # The model's dt/integrator are unused: QuadUKF integrates with its own max_step_s.
         self.model = QuadrotorModel(body, gains, 0.08, "rk2", 1)
         self.declare_parameter("altitude.surface_height_m", 0.0, _double(
-            "[m] height in odom of the level surface the altimeter is assumed to see (the ground); "
-            "wrong over the platform", -100.0, 100.0))
+            "[m] height in odom of the ground below the drone's start (odom's origin is above it)",
+            -100.0, 100.0))
+        self.declare_parameter("altitude.ground_slope_deg", 0.0, _double(
+            "[deg] slope of the (planar) ground the altimeter sees", 0.0, 45.0))
+        self.declare_parameter("altitude.ground_slope_heading_deg", 0.0, _double(
+            "[deg] odom heading of the ground's steepest ascent, 0 = +x, counter-clockwise", -360.0, 360.0))
         self.declare_parameter("altitude.max_range_m", 6.0, _double(
             "[m] altitude ranges beyond this are ignored", 0.1, 100.0))
         self.declare_parameter("publish_rate_hz", 50.0, _double("[Hz] rate of /uav_landing/quad_state", 1.0, 500.0))
@@ -95,6 +103,9 @@ class QuadEstimatorNode(Node):
             "[s] the published state is predicted at most this far past the last measurement", 0.0, 5.0))
         g = self.get_parameter
         self.surface_height = g("altitude.surface_height_m").value
+        normal = ground_normal(math.radians(g("altitude.ground_slope_deg").value),
+                               math.radians(g("altitude.ground_slope_heading_deg").value))
+        self.ground = (np.array([0.0, 0.0, self.surface_height]), normal)
         self.max_range = g("altitude.max_range_m").value
         self.max_prediction = g("max_prediction_s").value
 
@@ -177,7 +188,7 @@ class QuadEstimatorNode(Node):
         if self.ukf is None:
             self._last_range = r
             return
-        self._accepted(self.ukf.update_altitude(t, r, self.surface_height))
+        self._accepted(self.ukf.update_altitude(t, r, self.ground))
 
     def _on_velocity(self, msg: TwistStamped) -> None:
         self.received["velocity"] += 1
