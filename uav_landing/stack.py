@@ -5,7 +5,7 @@
 
 Every node runs as its own process, started by the executable ``ros2 run`` would start
 (``<prefix>/lib/uav_landing/<exe>``) with ``--ros-args --params-file <generated YAML>`` and
-``use_sim_time:=true`` (sim_plant owns time and runs free at real_time_factor 1). The generated
+``use_sim_time:=true`` (sim_plant owns time and runs free at ``--real-time-factor``). The generated
 file merges config/ardrone_pioneer.yaml, config/estimators.yaml and the ``--params`` files, puts
 the scenario's platform into ``/**: model.platform`` and the scenario into ``sim_plant:
 scenario``. ``--write-params FILE`` only writes that file and exits (so the same nodes can be
@@ -27,7 +27,6 @@ import argparse
 import copy
 import dataclasses
 import json
-import math
 import os
 import signal
 import subprocess
@@ -40,12 +39,16 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
+from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, summary
 from uav_landing.params import ParameterError, config_dir, load_model_params, load_mpc_params
 
 PROG = "uav-landing-stack"
 NODES = ("driver_bridge", "marker_detector", "quad_estimator", "platform_estimator", "nmpc_controller")
 PLANT = "sim_plant"
-FLYING = ("APPROACH", "LANDING")
+# The graph is six Python processes; at 1.0 on 2 cores the estimators and the controller fall
+# behind the sim during the manoeuvre (the estimates lag and the drone crashes). 0.5 leaves
+# them about half the CPU free (benchmarks/bench_stack.py measures it).
+DEFAULT_RTF = 0.5
 
 
 class _Parser(argparse.ArgumentParser):
@@ -62,6 +65,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, metavar="OUT", help="write the metrics as JSON")
     p.add_argument("--write-params", type=Path, metavar="FILE",
                    help="write the generated parameter file and exit without running")
+    p.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF, metavar="F",
+                   help=f"sim time per wall time (default {DEFAULT_RTF}: every node keeps up on 2 cores)")
     p.add_argument("--timeout", type=float, default=180.0, metavar="S",
                    help="wall-clock limit of the whole run (default 180 s)")
     return p
@@ -105,7 +110,8 @@ def _platform_dict(platform: Any) -> dict[str, Any]:
     return d
 
 
-def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = ()) -> dict[str, Any]:
+def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
+                 real_time_factor: float = DEFAULT_RTF) -> dict[str, Any]:
     """The merged ROS 2 parameter document every node of the stack is started with."""
     doc: dict[str, Any] = {}
     for path in [config_dir() / "ardrone_pioneer.yaml", config_dir() / "estimators.yaml", *extra]:
@@ -121,8 +127,13 @@ def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = ())
             _deep_merge(doc.setdefault(section, {"ros__parameters": {}}), {"ros__parameters": body["ros__parameters"] or {}})
     common = doc.setdefault("/**", {"ros__parameters": {}})["ros__parameters"]
     common.setdefault("model", {})["platform"] = _platform_dict(scenario.platform)
+    # The altimeter's ground: odom's yaw is the IMU's, which the sim takes from its world frame.
+    alt = doc.setdefault("quad_estimator", {"ros__parameters": {}})["ros__parameters"].setdefault("altitude", {})
+    alt.setdefault("ground_slope_deg", float(scenario.ground.slope_deg))
+    alt.setdefault("ground_slope_heading_deg", float(scenario.ground.slope_heading_deg))
     plant = doc.setdefault(PLANT, {"ros__parameters": {}})["ros__parameters"]
-    plant.update({"scenario": str(Path(scenario_path).resolve()), "lockstep": False, "real_time_factor": 1.0})
+    plant.update({"scenario": str(Path(scenario_path).resolve()), "lockstep": False,
+                  "real_time_factor": float(real_time_factor)})
     return doc
 
 
@@ -199,239 +210,19 @@ class Processes:
 
 
 # -- the runner node -------------------------------------------------------------------------
-def _stamp(h) -> float:
-    from uav_landing.nodes.common import stamp_s
+def _subscribe_log(node, log: FlightLog) -> None:
+    """Feed ``log`` from the graph's topics, each with the QoS its publisher offers."""
+    import importlib
 
-    return stamp_s(h.stamp)
+    from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
 
-
-def _quat_R(q) -> np.ndarray:
-    from uav_landing.nodes.common import rotation_of
-
-    R = rotation_of(q)
-    if isinstance(R, str):  # a zero quaternion reads as no rotation, a non-finite one as unknown
-        return np.eye(3) if R.startswith("zero") else np.full((3, 3), np.nan)
-    return R
-
-
-def _odom_row(m) -> tuple:
-    p, q, v, w = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear, m.twist.twist.angular
-    return (_stamp(m.header), p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z)
-
-
-class _Recorder:
-    def __init__(self, node) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
-        from nav_msgs.msg import Odometry
-        from std_msgs.msg import Int32, String
-
-        from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
-
-        self.node = node
-        self.truth_q: list[tuple] = []
-        self.truth_m: list[tuple] = []
-        self.est_q: list[tuple] = []
-        self.est_m: list[tuple] = []
-        self.commands: list[tuple] = []
-        self.horizons: list[int] = []
-        self.status: list[tuple[float, str]] = []
-        self.solve_ms: list[float] = []
-        self.markers: list[float] = []
-        self.outcome: dict[str, Any] | None = None
-        self.state = "IDLE"
-        sub = node.create_subscription
-        sub(Odometry, "/sim/quad_state", lambda m: self.truth_q.append(_odom_row(m)), SENSOR_QOS)
-        sub(Odometry, "/sim/platform_state", lambda m: self.truth_m.append(_odom_row(m)), SENSOR_QOS)
-        sub(Odometry, "/uav_landing/quad_state", lambda m: self.est_q.append(_odom_row(m)), SENSOR_QOS)
-        sub(Odometry, "/uav_landing/platform_state", lambda m: self.est_m.append(_odom_row(m)), SENSOR_QOS)
-        sub(TwistStamped, "/uav_landing/command", self._on_command, COMMAND_QOS)
-        sub(Int32, "/uav_landing/horizon", lambda m: self.horizons.append(int(m.data)), COMMAND_QOS)
-        sub(String, "/uav_landing/status", self._on_status, COMMAND_QOS)
-        sub(DiagnosticArray, "/diagnostics", self._on_diag, COMMAND_QOS)
-        sub(PoseStamped, "/uav_landing/marker_pose", lambda m: self.markers.append(_stamp(m.header)), SENSOR_QOS)
-        sub(PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov",
-            lambda m: self.markers.append(_stamp(m.header)), SENSOR_QOS)
-        sub(String, "/sim/outcome", self._on_outcome, COMMAND_QOS)
-
-    def sim_now(self) -> float:
-        return max(self.truth_q[-1][0] if self.truth_q else 0.0, self.est_q[-1][0] if self.est_q else 0.0)
-
-    def _on_command(self, m) -> None:
-        t = m.twist
-        self.commands.append((_stamp(m.header), self.state, t.linear.z, t.angular.x, t.angular.y, t.angular.z))
-
-    def _on_status(self, m) -> None:
-        self.state = m.data
-        self.status.append((self.sim_now(), m.data))
-
-    def _on_diag(self, m) -> None:
-        if self.state not in FLYING:
-            return
-        for st in m.status:
-            for kv in st.values:
-                if kv.key == "solve_ms":
-                    try:
-                        v = float(kv.value)
-                    except ValueError:
-                        continue
-                    if math.isfinite(v):
-                        self.solve_ms.append(v)
-
-    def _on_outcome(self, m) -> None:
-        try:
-            self.outcome = json.loads(m.data)
-        except ValueError:
-            self.outcome = {"kind": "invalid", "time": None, "reason": m.data}
-
-
-def odom_origin(scenario: Any, model_params: Any, params_file: Path, est_q: list[tuple],
-                truth_q: list[tuple]) -> np.ndarray | None:
-    """Where the estimators' ``odom`` frame sits in the sim's world frame.
-
-    quad_estimator starts at (0, 0, h) with the IMU's (world-aligned) attitude on the first IMU
-    message it gets (seconds into the flight when discovery is slow): its origin is the ground
-    point below the drone at the first estimate's stamp, from the ground truth then, else from
-    the plant's initial state flown on at its start velocity (the runner may miss the first
-    ground-truth messages while discovery completes).
-    """
-    from uav_landing.params import load_sim_params
-    from uav_landing.sim.plant import Plant
-
-    try:
-        sim = load_sim_params([config_dir() / "sim.yaml", params_file])
-        plant = Plant(scenario, model_params, sim)
-    except Exception:  # noqa: BLE001 - a metric only
-        return None
-    x0, y0 = float(plant.x_q[0]), float(plant.x_q[1])
-    if est_q:
-        t0 = min(r[0] for r in est_q)
-        T = np.array(sorted(truth_q)) if truth_q else np.zeros((0, 14))
-        j = int(np.argmin(np.abs(T[:, 0] - t0))) if len(T) else -1
-        if j >= 0 and abs(T[j, 0] - t0) < 0.05:
-            x0, y0 = float(T[j, 1]), float(T[j, 2])
-        else:  # truth not yet received then: the start, flown on at the start velocity
-            x0, y0 = x0 + t0 * float(plant.x_q[3]), y0 + t0 * float(plant.x_q[4])
-    n = np.asarray(scenario.ground_normal(), dtype=float)
-    return np.array([x0, y0, -(n[0] * x0 + n[1] * y0) / n[2]])
-
-
-def _rms_errors(est: list[tuple], truth: list[tuple], t_end: float | None,
-                origin: np.ndarray | None = None) -> tuple[float | None, float | None]:
-    """RMS position [m] and attitude [deg] error of estimates (``odom``, shifted by ``origin``)
-    against the ground truth at the nearest stamp."""
-    if not est or not truth:
-        return None, None
-    shift = np.zeros(3) if origin is None else np.asarray(origin)
-    T = np.array(truth)
-    order = np.argsort(T[:, 0])
-    T = T[order]
-    pos, att = [], []
-    for row in est:
-        t = row[0]
-        if t <= 0.0 or (t_end is not None and t > t_end + 1e-6):
-            continue
-        i = int(np.searchsorted(T[:, 0], t))
-        cand = [j for j in (i - 1, i) if 0 <= j < len(T)]
-        j = min(cand, key=lambda j: abs(T[j, 0] - t))
-        if abs(T[j, 0] - t) > 0.01:
-            continue
-        pos.append(float(np.sum((np.array(row[1:4]) + shift - T[j, 1:4]) ** 2)))
-        qa = type("Q", (), dict(zip("xyzw", row[4:8])))
-        qb = type("Q", (), dict(zip("xyzw", T[j, 4:8])))
-        R = _quat_R(qa).T @ _quat_R(qb)
-        att.append(math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))) ** 2)
-    if not pos:
-        return None, None
-    return math.sqrt(float(np.mean(pos))), math.sqrt(float(np.mean(att)))
-
-
-def compute_metrics(rec: _Recorder, scenario: Any, model_params: Any, failure: str | None,
-                    params_file: Path) -> dict[str, Any]:
-    from uav_landing.geometry import R_to_euler, rotation_angle
-    from uav_landing.models.mobile_robot import PlatformGeometry
-
-    o = rec.outcome or {"kind": "failed" if failure else "timeout", "time": None, "reason": failure}
-    kind = o.get("kind")
-    touched = kind in ("landed", "crashed")
-    t_out = o.get("time")
-    u_B = np.asarray(model_params.input_bounds.u_B)
-    flying = [c for c in rec.commands if c[1] in FLYING]
-    U = np.array([c[2:6] for c in flying]) if flying else np.zeros((0, 4))
-    flying_status = [s for s in rec.status if s[1] in FLYING]
-    periods = len(flying_status)
-    dt = model_params.dt
-    markers = np.sort(np.array(rec.markers)) if rec.markers else np.zeros(0)
-    seen = [t for t, _ in flying_status
-            if len(markers) and np.any((markers > t - dt - 1e-6) & (markers <= t + 1e-6))]
-    s = np.array(rec.solve_ms)
-    m: dict[str, Any] = {
-        "scenario": scenario.name,
-        "outcome": kind,
-        "landed": kind == "landed",
-        "crash_reason": o.get("reason") if kind == "crashed" else None,
-        "failure": failure,
-        "flight_time_s": float(t_out) if t_out is not None else rec.sim_now(),
-        "touchdown_time_s": float(t_out) if touched and t_out is not None else None,
-        "motors_off_time_s": None,
-        "position_error_m": None, "velocity_error_mps": None, "attitude_error_deg": None,
-        "tilt_error_deg": None,
-        "min_clearance_m": None,
-        "input_bound_max": float(np.max(np.abs(U) / u_B)) if len(U) else None,
-        "marker_in_view_fraction": float(len(seen) / periods) if periods else 0.0,
-        "marker_lost_before_touchdown_s": (float(t_out - max(seen)) if touched and seen and t_out is not None else None),
-        "solve_ms": {"median": float(np.median(s)), "p95": float(np.percentile(s, 95)),
-                     "max": float(np.max(s))} if len(s) else None,
-        "horizons": list(rec.horizons),
-        "periods": periods,
-        "ignored_disturbances": [],
-    }
-    if touched and rec.truth_q and rec.truth_m:
-        q, r = rec.truth_q[-1], rec.truth_m[-1]
-        Rq = _quat_R(type("Q", (), dict(zip("xyzw", q[4:8]))))
-        Rm = _quat_R(type("Q", (), dict(zip("xyzw", r[4:8]))))
-        x_m = np.zeros(12)
-        x_m[0:3] = r[1:4]
-        x_m[6:9] = R_to_euler(Rm)
-        x_m[3:6] = Rm @ np.array(r[8:11])
-        x_m[9:12] = r[11:14]
-        geometry = PlatformGeometry.from_params(scenario.platform)
-        _, R_p = geometry.pose(x_m)
-        target = geometry.landing_target(x_m, model_params.superellipsoid.c)
-        V_p, _ = geometry.velocity(x_m)
-        V_q = Rq @ np.array(q[8:11])
-        m.update({
-            "position_error_m": float(np.linalg.norm(np.array(q[1:4]) - target)),
-            "velocity_error_mps": float(np.linalg.norm(V_q - V_p)),
-            "attitude_error_deg": math.degrees(rotation_angle(R_p.T @ Rq)),
-            "tilt_error_deg": math.degrees(math.acos(float(np.clip(Rq[:, 2] @ R_p[:, 2], -1.0, 1.0)))),
-            "truth_time_s": q[0],
-        })
-    origin = odom_origin(scenario, model_params, params_file, rec.est_q, rec.truth_q)
-    qp, qa = _rms_errors(rec.est_q, rec.truth_q, t_out, origin)
-    mp, _ = _rms_errors(rec.est_m, rec.truth_m, t_out, origin)
-    qp_raw, _ = _rms_errors(rec.est_q, rec.truth_q, t_out)
-    mp_raw, _ = _rms_errors(rec.est_m, rec.truth_m, t_out)
-    m["estimator"] = {"quad_position_rms_m": qp, "quad_attitude_rms_deg": qa, "platform_position_rms_m": mp,
-                      "odom_origin_in_world_m": None if origin is None else [float(v) for v in origin],
-                      "quad_position_rms_unaligned_m": qp_raw, "platform_position_rms_unaligned_m": mp_raw,
-                      "quad_samples": len(rec.est_q), "platform_samples": len(rec.est_m)}
-    return m
-
-
-def summary(m: dict[str, Any]) -> str:
-    from uav_landing.sim.cli import format_summary
-
-    text = "\n".join(line for line in format_summary(m).splitlines()
-                     if not line.startswith("clearance     min -"))  # not observable through the graph
-    e = m["estimator"]
-    f = lambda v, fmt, u: "-" if v is None else f"{v:{fmt}}{u}"  # noqa: E731
-    text += (f"\nestimators    (odom aligned to world) quad position RMS {f(e['quad_position_rms_m'], '.3f', ' m')}, attitude RMS "
-             f"{f(e['quad_attitude_rms_deg'], '.2f', ' deg')}; platform position RMS "
-             f"{f(e['platform_position_rms_m'], '.3f', ' m')}")
-    if m.get("failure"):
-        text += f"\nfailure       {m['failure']}"
-    return text
+    sensor = {"/sim/quad_state", "/sim/platform_state", "/uav_landing/quad_state", "/uav_landing/platform_state",
+              "/uav_landing/marker_pose"}
+    for topic, type_name in TOPICS.items():
+        pkg, _, name = type_name.split("/")
+        kind = getattr(importlib.import_module(f"{pkg}.msg"), name)
+        node.create_subscription(kind, topic, lambda m, t=topic: log.feed(t, m),
+                                 SENSOR_QOS if topic in sensor else COMMAND_QOS)
 
 
 class _Stop(Exception):
@@ -468,7 +259,8 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
     node = rclpy.create_node("uav_landing_stack", context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    rec = _Recorder(node)
+    rec = FlightLog()
+    _subscribe_log(node, rec)
 
     def spin_until(cond, what: str, until: float) -> None:
         while not cond():
@@ -501,10 +293,10 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             accepted = bool(res and res.success)
             if not accepted:
                 info.setdefault("start_refusals", []).append(
-                    [round(rec.sim_now(), 3), res.message if res else "no answer"])
+                    [round(rec.now(), 3), res.message if res else "no answer"])
                 end = time.monotonic() + 0.2
                 spin_until(lambda: time.monotonic() > end, "retry", deadline)
-        info["started_at_sim_s"] = rec.sim_now()
+        info["started_at_sim_s"] = rec.now()
         info["started_after_s"] = time.monotonic() - t0
         spin_until(lambda: rec.outcome is not None, "/sim/outcome", deadline)
         end = time.monotonic() + 0.3  # the last messages in flight
@@ -539,7 +331,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             tail = procs.tail(name, 8)
             if tail:
                 info.setdefault("log_tails", {})[name] = tail
-    metrics = compute_metrics(rec, scenario, model_params, failure, params_file)
+    metrics = flight_metrics(rec, model_params, scenario.name, failure)
     metrics["run"] = info
     return metrics, info
 
@@ -556,9 +348,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _error(f"cannot write {out}: no such directory")
     if args.timeout <= 0:
         return _error("--timeout must be positive")
+    if not 0.0 < args.real_time_factor <= 10.0:
+        return _error("--real-time-factor must be in (0, 10]")
     try:
         scenario = load_scenario(args.scenario)
-        doc = build_params(args.scenario, scenario, args.params or [])
+        doc = build_params(args.scenario, scenario, args.params or [], args.real_time_factor)
     except (ScenarioError, ParameterError) as exc:
         return _error(str(exc))
     with tempfile.TemporaryDirectory(prefix="uav_landing_stack_") as tmp:
