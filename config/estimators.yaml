@@ -39,6 +39,10 @@ quad_estimator:
       # 4 sigma once the filter has settled (sigma_z is a few cm), so those ranges are gated
       # out, as the paper ignores the altimeter there; a wrong start (sigma 1 m) is not.
       altitude_gate_sigma: 4.0
+      # A landing's last second over the platform is gated out; longer than 2 s of nothing but
+      # gated ranges means the height estimate drifted (or the drone hovers over the platform):
+      # the next range is fused as if ungated, with sigma_z widened to the innovation.
+      altitude_gate_reset_s: 2.0
       velocity_std_mps: [0.06, 0.06, 0.12]
       # Start: a level hover guess, 1 m in position, 1 m/s, 0.2 rad (0.5 rad in yaw), 0.5 rad/s.
       initial_std: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2, 0.5, 0.5, 0.5, 0.5]

@@ -7,6 +7,7 @@ The stream: the mismatched plant (sim.yaml: heavier, draggier, other gains) with
 """
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -197,6 +198,15 @@ def test_a_range_to_something_else_than_the_ground_is_gated_out(flight, model_pa
     assert not ukf.update_altitude(t, h - 0.4, surface=(np.zeros(3), n_ground))
     assert ukf.dropped["altitude.gated"] == before + 1
     assert ukf.update_altitude(t, h + 0.02, surface=(np.zeros(3), n_ground))  # noise passes
+    # a drifted height: after altitude_gate_reset_s of nothing but gated ranges they are fused again
+    # (short here: without the IMU the prediction alone would soon widen sigma_z past the jump)
+    ukf.params = dataclasses.replace(params, altitude_gate_reset_s=0.3)
+    t_reset = t + 0.35
+    for tt in np.arange(t + 0.04, t_reset, 0.04):
+        assert not ukf.update_altitude(tt, h - 0.4, surface=(np.zeros(3), n_ground))
+    assert ukf.update_altitude(t_reset, h - 0.4, surface=(np.zeros(3), n_ground))
+    assert ukf.dropped["altitude.gate_reset"] == 1
+    assert abs(ukf.state[2] - (x[2] - 0.4)) < abs(ukf.state[2] - x[2])  # pulled most of the way
     fresh = QuadUKF(QuadrotorModel.from_params(model_params), params, x, t0=t)  # P0: 1 m in z
     assert fresh.update_altitude(t, h - 0.4, surface=(np.zeros(3), n_ground))
     assert fresh.state[2] < x[2] - 0.3

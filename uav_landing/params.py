@@ -284,6 +284,7 @@ class QuadEstimatorParams:
     rate_std_radps: float = spec("rad/s", 1e-6, 1.0, "std of a gyro sample, bias included")
     altitude_std_m: float = spec("m", 1e-4, 1.0, "std of the vertical range")
     altitude_gate_sigma: float = spec("-", 0.0, 100.0, "a range whose innovation exceeds this many sigma is not fused (the sonar seeing the platform or an obstacle, not the ground); 0 = fuse all")
+    altitude_gate_reset_s: float = spec("s", 0.1, 60.0, "after this long with every range gated out, the filter trusts the ranges again (its height had drifted, not the surface)")
     velocity_std_mps: tuple[float, ...] = spec("m/s", 1e-4, 2.0, "std of the body-frame velocity, x y z", length=3)
     initial_std: tuple[float, ...] = spec("SI", 1e-6, 100.0, "initial std of x_q: m (3), m/s (3), rad (3), rad/s (3)", length=12)
 

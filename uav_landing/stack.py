@@ -168,6 +168,18 @@ class Processes:
         self.procs[name] = proc
         return proc
 
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time (user + system) each child has used so far, from /proc (Linux; empty elsewhere)."""
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        out = {}
+        for name, p in self.procs.items():
+            try:
+                fields = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[name] = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+            except (OSError, IndexError, ValueError):
+                pass
+        return out
+
     def dead(self) -> list[str]:
         return [f"{n} (exit {p.returncode})" for n, p in self.procs.items() if p.poll() is not None]
 
@@ -307,6 +319,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
     except KeyboardInterrupt:
         failure = "interrupted"
     finally:
+        info["cpu_s"] = {k: round(v, 2) for k, v in procs.cpu_seconds().items()}
         try:
             procs.stop()
         finally:

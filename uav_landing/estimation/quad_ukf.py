@@ -9,7 +9,9 @@ driven by the applied command u_q, integrated over each variable step by the mod
   commanded thrust, and the accelerometer adds little beyond that but its vibration noise and bias.
 - altitude: the vertical range to the surface below, h = z_q - z_s(x_q, y_q), gated: a range
   whose innovation is beyond ``altitude_gate_sigma`` sigma is dropped (``altitude.gated``),
-  since a sonar that suddenly sees something else (the platform) is not noise. The caller names
+  since a sonar that suddenly sees something else (the platform) is not noise, until
+  ``altitude_gate_reset_s`` of nothing but gated ranges: then the height is wrong, not the
+  range, and the gate re-opens. The caller names
   the surface: a height (a level floor), or a plane (point, normal), e.g. the ground, or the
   platform plane estimated by UKF 2 when the drone is over the platform; ``surface_var`` adds
   the surface's own uncertainty along z to the measurement noise.
@@ -45,6 +47,7 @@ class QuadUKF(TimedUKF):
         self.params = params
         self.u_q = np.zeros(4) if u0 is None else np.array(u0, dtype=float)  # all-zero: the drone's hover
         self.t_command = -math.inf
+        self._gated_since: float | None = None  # time of the first of the ranges gated out in a row
         p = params
         q = np.concatenate([p.process_noise_position, p.process_noise_velocity,
                             p.process_noise_attitude, p.process_noise_rate])
@@ -115,8 +118,16 @@ class QuadUKF(TimedUKF):
             nu = range_m - float(hx(self.ukf.x)[0])
             S = float(H @ self.ukf.P @ H) + float(R[0, 0])
             if nu * nu > gate * gate * S:
-                self.dropped["altitude.gated"] += 1
-                return False
+                if self._gated_since is None:
+                    self._gated_since = t
+                if t - self._gated_since < self.params.altitude_gate_reset_s:
+                    self.dropped["altitude.gated"] += 1
+                    return False
+                # Everything gated for too long: the filter's height is what is wrong. Re-open
+                # the gate with z's variance widened to the innovation, so the range pulls it back.
+                self.ukf.P[2, 2] += nu * nu
+                self.dropped["altitude.gate_reset"] += 1
+            self._gated_since = None
         return self._update("altitude", np.array([range_m], dtype=float), R, hx)
 
     def update_velocity(self, t: float, v_body: Any) -> bool:

@@ -1,8 +1,9 @@
 """sim_plant: the simulated hardware on the ardrone_autonomy / Pioneer topics (DESIGN.md sections 3, 7, 8).
 
 The node owns time. A wall timer (``TICK_S``; never sim time) advances the :class:`Plant` by
-whole physics steps (``sim.rate_hz``) and publishes ``/clock`` after every step, then the
-sensor messages that fell due at that step, all stamped with the plant's time.
+whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (every
+``clock_rate_hz``), the sensor messages that fell due and the ground truth (every
+``truth_rate_hz``), all stamped with the plant's time.
 
 - Free run (``lockstep`` false): each tick advances ``real_time_factor`` times the wall time
   elapsed since the last tick (at most ``MAX_CATCH_UP_S`` of sim time per tick);
@@ -114,6 +115,14 @@ class SimPlant(Node):
                         "platform) until the first cmd_vel that is not hover", **ro))
         self.declare_parameter("render_camera", True, ParameterDescriptor(
             description="render and publish the front camera image and camera_info", **ro))
+        self.declare_parameter("clock_rate_hz", 100.0, ParameterDescriptor(
+            description="[Hz] rate of /clock (a divisor of sim.rate_hz): every node with use_sim_time "
+                        "takes each message, and at the physics rate they cost the graph more CPU "
+                        "than all its maths", floating_point_range=[_range(10.0, 10000.0)], **ro))
+        self.declare_parameter("truth_rate_hz", 100.0, ParameterDescriptor(
+            description="[Hz] rate of /sim/quad_state, /sim/platform_state and /pioneer/odom (a "
+                        "divisor of sim.rate_hz); the outcome is judged at every physics step anyway",
+            floating_point_range=[_range(1.0, 10000.0)], **ro))
         self.declare_parameter("camera_rate_hz", 30.0, ParameterDescriptor(
             description="[Hz] front camera frame rate", floating_point_range=[_range(1.0, 120.0)], **ro))
         sim = declare_from_schema(self, SimParams, "sim.", read_ros_yaml(config_dir() / "sim.yaml", NAME).get("sim", {}), ["sim"])
@@ -130,6 +139,11 @@ class SimPlant(Node):
         self.sensors = SimulatedSensors.for_plant(self.plant, sensors)
         mp = self.plant.model_params
         self.n_period = max(1, round(mp.dt * sim.rate_hz))
+        self.n_clock = self._divisor(sim.rate_hz, float(g("clock_rate_hz")), "clock_rate_hz")
+        self.n_truth = self._divisor(sim.rate_hz, float(g("truth_rate_hz")), "truth_rate_hz")
+        if self.n_period % self.n_clock:
+            raise ValueError(f"clock_rate_hz {g('clock_rate_hz')}: the control period {mp.dt} s must be a "
+                             "whole number of clock periods (the controller's timer fires on /clock)")
         self.camera = CameraModel(mp.camera)
         self.cam_period = 1.0 / float(g("camera_rate_hz"))
         self._next_cam = 0.0
@@ -238,10 +252,18 @@ class SimPlant(Node):
         self.get_logger().info(f"outcome: {outcome.kind} {outcome.time_s:.3f} s after the start {outcome.reason}")
 
     # -- output ------------------------------------------------------------------------------
+    @staticmethod
+    def _divisor(rate_hz: float, wanted_hz: float, name: str) -> int:
+        n = round(rate_hz / wanted_hz)
+        if n < 1 or abs(n * wanted_hz - rate_hz) > 1e-6 * rate_hz:
+            raise ValueError(f"{name} {wanted_hz:g} Hz does not divide sim.rate_hz {rate_hz:g} Hz")
+        return n
+
     def _publish_step(self) -> None:
         plant, t = self.plant, self.plant.t
         stamp = _stamp(t)
-        self.clock_pub.publish(Clock(clock=stamp))
+        if plant.i % self.n_clock == 0:
+            self.clock_pub.publish(Clock(clock=stamp))
         for r in self.sensors.read_plant(plant):
             if isinstance(r, ImuReading):
                 m = Imu()
@@ -262,12 +284,13 @@ class SimPlant(Node):
                 m.header.stamp, m.header.frame_id = stamp, BASE
                 m.twist.linear.x, m.twist.linear.y, m.twist.linear.z = (float(v) for v in r.v_body)
                 self.vel_pub.publish(m)
-        x_q, x_m = plant.x_q, plant.x_m
-        R_q, R_m = euler_to_R(x_q[6:9]), euler_to_R(x_m[6:9])
-        self.quad_pub.publish(_odometry(t, BASE, x_q[0:3], R_q, R_q.T @ x_q[3:6], x_q[9:12]))
-        robot = _odometry(t, ROBOT, x_m[0:3], R_m, (plant.u_m[0], 0.0, 0.0), (0.0, 0.0, plant.u_m[1]))
-        self.platform_pub.publish(robot)
-        self.odom_pub.publish(robot)
+        if plant.i % self.n_truth == 0:
+            x_q, x_m = plant.x_q, plant.x_m
+            R_q, R_m = euler_to_R(x_q[6:9]), euler_to_R(x_m[6:9])
+            self.quad_pub.publish(_odometry(t, BASE, x_q[0:3], R_q, R_q.T @ x_q[3:6], x_q[9:12]))
+            robot = _odometry(t, ROBOT, x_m[0:3], R_m, (plant.u_m[0], 0.0, 0.0), (0.0, 0.0, plant.u_m[1]))
+            self.platform_pub.publish(robot)
+            self.odom_pub.publish(robot)
         if self.render and t >= self._next_cam - 1e-9:
             self._next_cam = max(self._next_cam + self.cam_period, t)
             self._publish_camera(stamp)
