@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv test demo clean-venv
+.PHONY: venv test demo demo-sim clean-venv
 
 venv: $(STAMP)
 
@@ -25,9 +25,16 @@ test: $(STAMP)
 clean-venv:
 	rm -rf $(VENV)
 
-# The main job: the paper's landing (Section IV) in closed-loop simulation, with its summary,
-# metrics (JSON) and figure (PNG) under runs/demo/.
+# The main job: the paper's landing (Section IV) through the whole ROS 2 node graph (rendered
+# camera, marker detector, both UKFs, NMPC, bridge, simulated plant), launch-free, with its
+# summary and metrics (JSON) under runs/demo/. The first run compiles the NMPC (about 90 s).
 demo: $(STAMP)
+	@mkdir -p runs/demo
+	$(VENV)/bin/uav-landing-stack --scenario config/scenarios/paper.yaml --json runs/demo/paper_graph.json
+	@echo "metrics: runs/demo/paper_graph.json"
+
+# The same scenario with perfect state feedback, without ROS, and its figure.
+demo-sim: $(STAMP)
 	@mkdir -p runs/demo
 	$(VENV)/bin/uav-landing-sim --scenario config/scenarios/paper.yaml \
 	  --json runs/demo/paper.json --plot runs/demo/paper.png

@@ -13,7 +13,7 @@ from rclpy.node import Node
 
 from conftest import CONFIG
 
-from uav_landing.stack import main
+from uav_landing.stack import DEFAULT_RTF, main
 from uav_landing.sim.scenario import load_scenario
 
 PAPER = CONFIG / "scenarios" / "paper.yaml"
@@ -63,7 +63,7 @@ def test_write_params_is_a_ros_parameter_file_with_the_scenario_platform(tmp_pat
         plant = Node("sim_plant", context=context, automatically_declare_parameters_from_overrides=True)
         assert Path(plant.get_parameter("scenario").value) == PAPER.resolve()
         assert plant.get_parameter("lockstep").value is False
-        assert plant.get_parameter("real_time_factor").value == 0.5
+        assert plant.get_parameter("real_time_factor").value == DEFAULT_RTF
         assert Node("quad_estimator", context=context, automatically_declare_parameters_from_overrides=True
                     ).get_parameter("altitude.ground_slope_deg").value == pytest.approx(13.0)  # the paper's ramp
         assert plant.get_parameter("sensors.imu_rate_hz").value == 100.0  # estimators.yaml merged

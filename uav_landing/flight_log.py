@@ -121,17 +121,19 @@ class FlightLog:
             self.outcome = {"kind": "invalid", "time": None, "reason": m.data}
 
 
-def odom_offset(est: list[tuple], truth: list[tuple]) -> np.ndarray | None:
-    """World minus ``odom`` position at the first estimate with a ground-truth sample within 10 ms.
+def odom_offset(est: list[tuple], truth: list[tuple], t_from: float = 0.0) -> np.ndarray | None:
+    """World minus ``odom`` position at the first estimate from plant time ``t_from`` on with a
+    ground-truth sample within 10 ms.
 
-    quad_estimator puts its origin where the drone is when it starts (at height h above the
-    ground), so its positions differ from the sim's world by a constant offset, fixed at that
-    instant; the error after it is the estimator's own.
+    quad_estimator puts its origin where the drone is when it starts, so its positions differ
+    from the sim's world by a constant offset. It is taken at the scenario's start (the
+    estimator has converged by then: it may start before any altitude range, at height 0);
+    the error after it is the estimator's own.
     """
     if not est or not truth:
         return None
     T = np.array(sorted(truth))
-    for row in sorted(est):
+    for row in sorted(r for r in est if r[0] >= t_from):
         j = int(np.argmin(np.abs(T[:, 0] - row[0])))
         if abs(T[j, 0] - row[0]) <= 0.01:
             return T[j, 1:4] - np.array(row[1:4])
@@ -210,7 +212,7 @@ def flight_metrics(log: FlightLog, model_params: Any, scenario_name: str,
         "ignored_disturbances": [],
         "start_time_s": t0,
     }
-    offset = odom_offset(log.est_q, log.truth_q)
+    offset = odom_offset(log.est_q, log.truth_q, t0)
     qp, qa = rms_errors(log.est_q, log.truth_q, t_end, offset)
     mp, _ = rms_errors(log.est_m, log.truth_m, t_end, offset)
     m["estimator"] = {"quad_position_rms_m": qp, "quad_attitude_rms_deg": qa, "platform_position_rms_m": mp,
@@ -227,7 +229,7 @@ def summary(m: dict[str, Any]) -> str:
     e = m["estimator"]
     f = lambda v, fmt, u: "-" if v is None else f"{v:{fmt}}{u}"  # noqa: E731
     text += (f"\nestimators    quad position RMS {f(e['quad_position_rms_m'], '.3f', ' m')} (odom aligned at "
-             f"its start), attitude RMS {f(e['quad_attitude_rms_deg'], '.2f', ' deg')}; platform position RMS "
+             f"the start), attitude RMS {f(e['quad_attitude_rms_deg'], '.2f', ' deg')}; platform position RMS "
              f"{f(e['platform_position_rms_m'], '.3f', ' m')}")
     if m.get("failure"):
         text += f"\nfailure       {m['failure']}"

@@ -45,10 +45,11 @@ from uav_landing.params import ParameterError, config_dir, load_model_params, lo
 PROG = "uav-landing-stack"
 NODES = ("driver_bridge", "marker_detector", "quad_estimator", "platform_estimator", "nmpc_controller")
 PLANT = "sim_plant"
-# The graph is six Python processes; at 1.0 on 2 cores the estimators and the controller fall
-# behind the sim during the manoeuvre (the estimates lag and the drone crashes). 0.5 leaves
-# them about half the CPU free (benchmarks/bench_stack.py measures it).
-DEFAULT_RTF = 0.5
+# The graph is six Python processes. On 2 cores at 1.0 the estimators and the controller fall
+# behind the sim during the manoeuvre (the estimates lag, the drone crashes at 3 m/s); at 0.5
+# one paper flight in three still did; at 0.25 they land. benchmarks/bench_graph.py measures
+# the sim speed, each node's CPU and the image-to-command latency at any factor.
+DEFAULT_RTF = 0.25
 
 
 class _Parser(argparse.ArgumentParser):
@@ -67,8 +68,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="write the generated parameter file and exit without running")
     p.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF, metavar="F",
                    help=f"sim time per wall time (default {DEFAULT_RTF}: every node keeps up on 2 cores)")
-    p.add_argument("--timeout", type=float, default=180.0, metavar="S",
-                   help="wall-clock limit of the whole run (default 180 s)")
+    p.add_argument("--timeout", type=float, default=420.0, metavar="S",
+                   help="wall-clock limit of the whole run (default 420 s: the first run compiles the "
+                        "solvers, about 90 s on 2 cores)")
     return p
 
 
@@ -287,7 +289,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
         for name in NODES:
             procs.start(name)
         client = node.create_client(Trigger, "/nmpc_controller/start")
-        spin_until(client.service_is_ready, "/nmpc_controller/start", min(deadline, time.monotonic() + 120.0))
+        spin_until(client.service_is_ready, "/nmpc_controller/start", min(deadline, time.monotonic() + 300.0))
         info["nodes_ready_s"] = time.monotonic() - t0
         procs.start(PLANT)
         info["pids"] = {n: p.pid for n, p in procs.procs.items()}
