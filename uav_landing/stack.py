@@ -295,8 +295,16 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
         info["pids"] = {n: p.pid for n, p in procs.procs.items()}
         # Not the ground truth too: the runner's own discovery of sim_plant took up to 4 s
         # (sim time running), and the scenario means the flight to start at once.
-        spin_until(lambda: bool(rec.est_q) and bool(rec.est_m), "both estimates",
-                   min(deadline, time.monotonic() + 30.0))
+        try:
+            spin_until(lambda: bool(rec.est_q) and bool(rec.est_m), "both estimates",
+                       min(deadline, time.monotonic() + 30.0))
+        except _Stop:
+            missing = [f"{what} ({why})" for what, why, got in (
+                ("/uav_landing/quad_state", "no IMU data reached quad_estimator?", rec.est_q),
+                ("/uav_landing/platform_state", f"{len(rec.markers)} marker poses: the marker was "
+                 "never detected from the start pose" if not rec.markers else "platform_estimator "
+                 "did not start", rec.est_m)) if not got]
+            raise _Stop("timed out waiting for " + "; ".join(missing)) from None
         accepted = False
         while not accepted:
             if rec.outcome is not None:
