@@ -13,6 +13,11 @@
   and publishes every period: command (hover = all zero unless flying on fresh estimates),
   status, plan (empty when not solving), /diagnostics; horizon whenever there is a K_opt
   (flying periods and COMPLETE).
+- Timing: a tick first publishes the command of this period, the u_q(1) the previous tick's
+  solve planned for it (hover on the first flying tick), then solves from the estimates
+  predicted to the tick (the quad with the command that flew since the last tick, the robot
+  with its u_m) with that command fixed as u_q(0) (9d), and keeps the new u_q(1) for the next
+  tick. So the solve time never delays a command, and a command never flies a period early.
 - An estimate older than ``stale_timeout_s`` (header stamp vs node clock) or missing: hover, the
   reason in /diagnostics (and a throttled warning in flight); the state is kept, so the flight
   resumes once the estimates are fresh again. ~/start is refused until all are fresh.
