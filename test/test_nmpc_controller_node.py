@@ -184,3 +184,23 @@ def test_nan_estimate_is_dropped(rig):
     assert rig.node.dropped["quad_state"] == 2 and np.all(np.isfinite(rig.node.est["quad_state"][1]))
     rig.periods(2)
     assert rig.status[-1] in ("APPROACH", "LANDING")
+
+
+def test_each_command_is_what_the_previous_period_planned(rig):
+    """The OCP fixes u_q(0) to the command flying this period, so a tick sends the previous
+    tick's u_q(1), before it solves; the first flying tick has no plan yet and hovers."""
+    rig.publish_estimates()
+    assert rig.call(rig.start).success
+    sent, planned = [], []
+    for _ in range(4):
+        n = len(rig.cmds)
+        rig.periods(1)
+        assert rig.spin_until(lambda: len(rig.cmds) > n)
+        sent.append(cmd_vector(rig.cmds[n]))
+        planned.append(np.asarray(rig.node.last.u_q, dtype=float))
+        # what the solve took as u_q(0) is what went out
+        np.testing.assert_allclose(rig.node.sent, sent[-1])
+    assert np.all(sent[0] == 0.0)
+    assert np.any(planned[0] != 0.0)  # the approach does command something
+    for k in range(1, 4):
+        np.testing.assert_allclose(sent[k], planned[k - 1], atol=1e-9)
