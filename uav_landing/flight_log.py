@@ -1,9 +1,10 @@
 """A flight through the node graph as its topics tell it, and the figures computed from it.
 
 :class:`FlightLog` takes the graph's messages in the order they arrived (:meth:`FlightLog.feed`),
-live from the stack runner's subscriptions or read back from a recorded bag, and
-:func:`flight_metrics` turns the log into the same figures ``uav-landing-sim`` prints. The stack
-runner and ``uav-landing-report`` share this code, so a bag reproduces the live summary exactly.
+live from the stack runner's subscriptions (or, once recording exists, read back from a bag), and
+:func:`flight_metrics` turns the log into the same figures ``uav-landing-sim`` prints. Keeping
+the reduction here, apart from the runner, is what will let a flight report computed from a
+bag reproduce the live summary exactly.
 
 Times: message stamps are the plant's clock (``/clock``), which runs from the moment sim_plant
 starts; the scenario starts later, when the drone is released from its hold
