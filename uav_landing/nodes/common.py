@@ -93,6 +93,11 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def float_range(lo: float, hi: float) -> FloatingPointRange:
+    """A continuous [lo, hi] range for a ParameterDescriptor (step 0: any value in between)."""
+    return FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+
+
 def descriptor_for(info: ParamInfo, elem: type, read_only: bool = False) -> ParameterDescriptor:
     """The ROS descriptor of one schema leaf: type, description with unit, range, read-only."""
     if dataclasses.is_dataclass(elem):
@@ -108,7 +113,7 @@ def descriptor_for(info: ParamInfo, elem: type, read_only: bool = False) -> Para
     # checked element-wise by the schema in the on-set callback.
     if not is_array and info.lo is not None and info.hi is not None:
         if elem is float:
-            d.floating_point_range = [FloatingPointRange(from_value=float(info.lo), to_value=float(info.hi), step=0.0)]
+            d.floating_point_range = [float_range(info.lo, info.hi)]
         elif elem is int:
             d.integer_range = [IntegerRange(from_value=int(info.lo), to_value=int(info.hi), step=0)]
     return d

@@ -31,7 +31,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
@@ -39,7 +39,7 @@ from std_srvs.srv import Trigger
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, rotation_of, spin_node,
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, rotation_of, spin_node,
                                       stamp_s, ThrottledWarner)
 from uav_landing.params import ModelParams, MpcParams, config_dir, read_ros_yaml
 
@@ -91,7 +91,7 @@ class NmpcControllerNode(Node):
                                                   ["mpc.horizon", "mpc.solver", "mpc.constraints"])
         self.declare_parameter("stale_timeout_s", 0.3, ParameterDescriptor(
             description="[s] an estimate older than this (header stamp vs node clock) means hover",
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=10.0, step=0.0)]))
+            floating_point_range=[float_range(0.01, 10.0)]))
         self.controller = NmpcController(self.model, self.mpc)
         self.quad_model = QuadrotorModel.from_params(self.model)
         self.K_max = self.mpc.horizon.K_max

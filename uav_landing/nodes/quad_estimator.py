@@ -40,7 +40,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
 from scipy.spatial.transform import Rotation
@@ -50,7 +50,7 @@ from uav_landing.estimation import QuadUKF
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import QuadrotorModel
 from uav_landing.models.mobile_robot import ground_normal
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, spin_node, stamp_s,
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, spin_node, stamp_s,
                                       ThrottledWarner)
 from uav_landing.params import (LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
                                 read_ros_yaml)
@@ -73,7 +73,7 @@ def _finite(*values) -> bool:
 
 def _double(desc: str, lo: float, hi: float) -> ParameterDescriptor:
     return ParameterDescriptor(description=desc, read_only=True,
-                               floating_point_range=[FloatingPointRange(from_value=lo, to_value=hi, step=0.0)])
+                               floating_point_range=[float_range(lo, hi)])
 
 
 class QuadEstimatorNode(Node):

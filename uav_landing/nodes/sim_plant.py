@@ -45,7 +45,7 @@ import time
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
@@ -56,7 +56,7 @@ from uav_landing.drivers.ardrone import cmd_vel_to_command
 from uav_landing.drivers.params import DriverLimits
 from uav_landing.geometry import euler_to_R
 from uav_landing.models.camera import CameraModel
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, quaternion_xyzw,
                                       spin_node, ThrottledWarner)
 from uav_landing.params import SensorParams, SimParams, config_dir, load_model_params, read_ros_yaml
 from uav_landing.sim.closed_loop import touchdown_metrics
@@ -70,10 +70,6 @@ TICK_S = 0.005
 MAX_CATCH_UP_S = 0.1
 LAND_ZDOT = -0.3
 BASE, CAM, WORLD, ROBOT = "ardrone_base_link", "ardrone_base_frontcam", "odom", "pioneer/base_link"
-
-
-def _range(lo: float, hi: float) -> FloatingPointRange:
-    return FloatingPointRange(from_value=lo, to_value=hi, step=0.0)
 
 
 def _stamp(t: float):
@@ -106,7 +102,7 @@ class SimPlant(Node):
             description="scenario YAML file (config/scenarios/ format) that the plant flies", **ro))
         self.declare_parameter("real_time_factor", 1.0, ParameterDescriptor(
             description="[-] sim time per wall time in free run; 0 = one control period per tick, "
-                        "as fast as the node spins", floating_point_range=[_range(0.0, 100.0)], **ro))
+                        "as fast as the node spins", floating_point_range=[float_range(0.0, 100.0)], **ro))
         self.declare_parameter("lockstep", False, ParameterDescriptor(
             description="advance one control period per /ardrone/cmd_vel received (results do not "
                         "depend on CPU speed); the hold before the start runs freely", **ro))
@@ -118,13 +114,13 @@ class SimPlant(Node):
         self.declare_parameter("clock_rate_hz", 100.0, ParameterDescriptor(
             description="[Hz] rate of /clock (a divisor of sim.rate_hz): every node with use_sim_time "
                         "takes each message, and at the physics rate they cost the graph more CPU "
-                        "than all its maths", floating_point_range=[_range(10.0, 10000.0)], **ro))
+                        "than all its maths", floating_point_range=[float_range(10.0, 10000.0)], **ro))
         self.declare_parameter("truth_rate_hz", 100.0, ParameterDescriptor(
             description="[Hz] rate of /sim/quad_state, /sim/platform_state and /pioneer/odom (a "
                         "divisor of sim.rate_hz); the outcome is judged at every physics step anyway",
-            floating_point_range=[_range(1.0, 10000.0)], **ro))
+            floating_point_range=[float_range(1.0, 10000.0)], **ro))
         self.declare_parameter("camera_rate_hz", 30.0, ParameterDescriptor(
-            description="[Hz] front camera frame rate", floating_point_range=[_range(1.0, 120.0)], **ro))
+            description="[Hz] front camera frame rate", floating_point_range=[float_range(1.0, 120.0)], **ro))
         sim = declare_from_schema(self, SimParams, "sim.", read_ros_yaml(config_dir() / "sim.yaml", NAME).get("sim", {}), ["sim"])
         sensors = declare_from_schema(self, SensorParams, "sensors.", read_ros_yaml(
             config_dir() / "estimators.yaml", NAME).get("sensors", {}), ["sensors"])
