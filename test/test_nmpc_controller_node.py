@@ -16,6 +16,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from test_nmpc import paper_like_start
 from uav_landing.geometry import euler_to_R
@@ -71,6 +72,8 @@ class Rig(ProbeRig):
         p.create_subscription(Int32, "/uav_landing/horizon", lambda m: self.horizon.append(m.data), COMMAND_QOS)
         p.create_subscription(Path, "/uav_landing/plan", self.plans.append, COMMAND_QOS)
         p.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, COMMAND_QOS)
+        self.markers = []
+        p.create_subscription(MarkerArray, "/uav_landing/markers", self.markers.append, COMMAND_QOS)
         self.clock_pub = p.create_publisher(Clock, "/clock", 10)
         self.quad_pub = p.create_publisher(Odometry, "/uav_landing/quad_state", SENSOR_QOS)
         self.plat_pub = p.create_publisher(Odometry, "/uav_landing/platform_state", COMMAND_QOS)
@@ -204,3 +207,17 @@ def test_each_command_is_what_the_previous_period_planned(rig):
     assert np.any(planned[0] != 0.0)  # the approach does command something
     for k in range(1, 4):
         np.testing.assert_allclose(sent[k], planned[k - 1], atol=1e-9)
+
+
+def test_rviz_markers_follow_the_estimates_and_the_plan(rig):
+    rig.periods(1, estimates=False)
+    assert rig.markers == []  # nothing to draw without estimates
+    rig.publish_estimates()
+    assert rig.call(rig.start).success
+    rig.periods(2)
+    assert rig.spin_until(lambda: len(rig.markers) >= 2)
+    by_ns = {m.ns: m for m in rig.markers[-1].markers}
+    assert set(by_ns) == {"plan", "platform", "camera", "hull"}
+    hull = by_ns["hull"].pose.position
+    np.testing.assert_allclose([hull.x, hull.y, hull.z], rig.x_q[0:3], atol=1e-6)
+    assert len(by_ns["plan"].points) == rig.horizon[-1] + 1

@@ -12,7 +12,9 @@
   IDLE -> (~/start) APPROACH -> LANDING (K_opt < K_max) -> COMPLETE (K_opt = 0), ~/abort -> ABORT,
   and publishes every period: command (hover = all zero unless flying on fresh estimates),
   status, plan (empty when not solving), /diagnostics; horizon whenever there is a K_opt
-  (flying periods and COMPLETE).
+  (flying periods and COMPLETE); ``/uav_landing/markers`` (RViz MarkerArray in odom: plan,
+  platform, camera field of view, hull; :mod:`uav_landing.nodes.rviz`) once every estimate
+  has arrived.
 - Timing: a tick first publishes the command of this period, the u_q(1) the previous tick's
   solve planned for it (hover on the first flying tick), then solves from the estimates
   predicted to the tick (the quad with the command that flew since the last tick, the robot
@@ -35,12 +37,14 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, rotation_of, spin_node,
                                       stamp_s, ThrottledWarner)
+from uav_landing.nodes.rviz import LandingMarkers
 from uav_landing.params import ModelParams, MpcParams, config_dir, read_ros_yaml
 
 NAME = "nmpc_controller"
@@ -109,6 +113,8 @@ class NmpcControllerNode(Node):
         self.status_pub = self.create_publisher(String, "/uav_landing/status", COMMAND_QOS)
         self.horizon_pub = self.create_publisher(Int32, "/uav_landing/horizon", COMMAND_QOS)
         self.plan_pub = self.create_publisher(Path, "/uav_landing/plan", COMMAND_QOS)
+        self.markers_pub = self.create_publisher(MarkerArray, "/uav_landing/markers", COMMAND_QOS)
+        self.markers = LandingMarkers(self.model, FRAME_ID)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
         for stream, kind, conv in (("quad_state", Odometry, quad_state_of),
                                    ("platform_state", Odometry, platform_state_of),
@@ -228,6 +234,9 @@ class NmpcControllerNode(Node):
                 ps.pose.orientation.w = 1.0
                 path.poses.append(ps)
         self.plan_pub.publish(path)
+        if all(k in self.est for k in STREAMS):
+            x_q, x_m, _ = self._estimates()
+            self.markers_pub.publish(self.markers.build(stamp, x_q, x_m, None if out is None else out.plan))
         self._diagnose(stamp, ages, reason, out)
 
     def _diagnose(self, stamp, ages, reason, out) -> None:
