@@ -68,6 +68,19 @@ class ProbeRig:
                 return True
         return False
 
+    def set_parameter(self, probe, node_name, name, value):
+        """One parameter through the standard /<node>/set_parameters service, as `ros2 param set`
+        does, from the node ``probe``; returns its SetParametersResult."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = probe.create_client(SetParameters, f"/{node_name}/set_parameters")
+        assert self.spin_until(client.service_is_ready)
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        assert self.spin_until(future.done, timeout_s=10.0)
+        probe.destroy_client(client)
+        return future.result().results[0]
+
     def warnings(self, text):
         from rcl_interfaces.msg import Log
 

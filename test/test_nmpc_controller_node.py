@@ -221,3 +221,32 @@ def test_rviz_markers_follow_the_estimates_and_the_plan(rig):
     hull = by_ns["hull"].pose.position
     np.testing.assert_allclose([hull.x, hull.y, hull.z], rig.x_q[0:3], atol=1e-6)
     assert len(by_ns["plan"].points) == rig.horizon[-1] + 1
+
+
+def _set(rig, name, value):
+    return rig.set_parameter(rig.probe, "nmpc_controller", name, value)
+
+
+def test_live_tuning_through_set_parameters(rig):
+    rig.publish_estimates()
+    assert rig.call(rig.start).success
+    rig.periods(3)
+    assert np.max(np.abs([cmd_vector(m)[1] for m in rig.cmds[-2:]])) > 0.1  # the approach rolls hard
+    # an accepted change: a tighter roll bound holds from the next period on
+    res = _set(rig, "model.input_bounds.phi_B", 0.1)
+    assert res.successful, res.reason
+    n = len(rig.cmds)
+    rig.periods(4)
+    phis = [cmd_vector(m)[1] for m in rig.cmds[n + 1:]]  # the first was planned before the change
+    assert phis and np.all(np.abs(phis) <= 0.1 + 1e-9), phis
+    assert rig.node.controller.terms.weight_vector()[25] == 0.1  # the NLPs read the new u_B
+    # a weight reaches the NLPs too
+    assert _set(rig, "mpc.weights.Q_lambda", 5000.0).successful
+    assert rig.node.controller.terms.mpc.weights.Q_lambda == 5000.0
+    # refused, with the reason, and nothing changes
+    res = _set(rig, "model.input_bounds.phi_B", -0.2)
+    assert not res.successful and "phi_B" in res.reason and "0.01" in res.reason
+    res = _set(rig, "mpc.horizon.K_max", 5)
+    assert not res.successful and "read-only" in res.reason
+    assert rig.node.get_parameter("model.input_bounds.phi_B").value == 0.1
+    assert rig.node.controller.mpc.horizon.K_max == 10

@@ -270,3 +270,19 @@ def test_marker_pose_without_covariance(context, models):
         np.testing.assert_allclose(r.node.ukf.state[0:3], x_m[0:3], atol=0.1)
     finally:
         r.close()
+
+
+def test_noise_is_tuned_live_keeping_the_estimate(rig, models):
+    drive(rig, models, 0.5)
+    ukf = rig.node.ukf
+    assert ukf is not None
+    x = ukf.state.copy()
+    res = rig.set_parameter(rig.probe, "platform_estimator", "ukf.marker_position_std_m", [0.02, 0.02, 0.05])
+    assert res.successful, res.reason
+    assert rig.node.ukf is ukf and np.array_equal(ukf.state, x)
+    np.testing.assert_allclose(np.diag(ukf._R_marker)[0:3], [0.0004, 0.0004, 0.0025])
+    res = rig.set_parameter(rig.probe, "platform_estimator", "ukf.process_noise_speed", -1.0)
+    assert not res.successful and "process_noise_speed" in res.reason
+    # geometry is another matter: a new platform tilt restarts the filter at the next marker pose
+    assert rig.set_parameter(rig.probe, "platform_estimator", "model.platform.tilt_deg", 12.0).successful
+    assert rig.node.ukf is None

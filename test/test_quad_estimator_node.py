@@ -259,3 +259,21 @@ def test_bad_messages_are_dropped_with_a_throttled_warning(rig):
     assert rig.spin_until(lambda: rig.diagnostics)
     values = {kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}
     assert "velocity.stale: 1" in values["dropped_by_filter"] and "imu.nan: 3" in values["dropped_malformed"]
+
+
+def test_noise_is_tuned_live_and_bad_values_refused(rig):
+    level = [0.0, 0.0, 0.0, 1.0]
+    rig.send(range_msg(T0 + 0.01, 1.0))
+    rig.send(imu_msg(T0 + 0.02, level, [0.0, 0.0, 0.0]))
+    ukf = rig.node.ukf
+    assert ukf is not None
+    x = ukf.state.copy()
+    res = rig.set_parameter(rig.probe, "quad_estimator", "ukf.velocity_std_mps", [0.2, 0.2, 0.3])
+    assert res.successful, res.reason
+    assert rig.node.ukf is ukf and np.array_equal(ukf.state, x)  # the estimate goes on
+    np.testing.assert_allclose(np.diag(ukf._R_velocity), [0.04, 0.04, 0.09])
+    res = rig.set_parameter(rig.probe, "quad_estimator", "ukf.altitude_std_m", -0.1)
+    assert not res.successful and "altitude_std_m" in res.reason
+    assert rig.node.ukf.params.altitude_std_m == pytest.approx(0.025)
+    res = rig.set_parameter(rig.probe, "quad_estimator", "ukf.sigma_points.alpha", 0.5)
+    assert not res.successful and "read-only" in res.reason

@@ -64,16 +64,32 @@ class PlatformUKF(TimedUKF):
         self.camera = camera
         self.params = params
         p = params
-        q = np.concatenate([[p.process_noise_position] * 3, p.process_noise_attitude,
-                            [p.process_noise_speed, p.process_noise_turn_rate]])
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
-        super().__init__(self._fx_batch, s0, P0, t0, q, p.sigma_points, EULER_IDX, p.late_tolerance_s)
-        std = np.concatenate([p.marker_position_std_m, [p.marker_rotation_std_rad] * 3])
-        self._R_marker = np.diag(std ** 2)
+        super().__init__(self._fx_batch, s0, P0, t0, self._process_noise(p), p.sigma_points, EULER_IDX,
+                         p.late_tolerance_s)
+        self.retune(p)
         sp = p.sigma_points
         self._attitude_points = MerweScaledSigmaPoints(3, sp.alpha, sp.beta, sp.kappa)
         self.P_q_position = np.zeros((3, 3))
         """The quadrotor's position covariance at the last marker update (added to the world-frame outputs)."""
+
+    @staticmethod
+    def _process_noise(p: PlatformEstimatorParams) -> np.ndarray:
+        return np.concatenate([[p.process_noise_position] * 3, p.process_noise_attitude,
+                               [p.process_noise_speed, p.process_noise_turn_rate]])
+
+    def retune(self, params: PlatformEstimatorParams) -> None:
+        """New noise and tolerance from the next predict or update on, keeping the state.
+
+        The sigma-point scaling is built in (a change is refused: ValueError); the initial
+        std only matters at a start.
+        """
+        if params.sigma_points != self.params.sigma_points:
+            raise ValueError("ukf.sigma_points cannot change while the filter runs")
+        self.params = p = params
+        self.set_process_noise(self._process_noise(p), p.late_tolerance_s)
+        std = np.concatenate([p.marker_position_std_m, [p.marker_rotation_std_rad] * 3])
+        self._R_marker = np.diag(std ** 2)
 
     @staticmethod
     def _fx_batch(sigmas: np.ndarray, dt: float) -> np.ndarray:

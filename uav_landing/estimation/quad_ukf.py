@@ -49,15 +49,31 @@ class QuadUKF(TimedUKF):
         self.t_command = -math.inf
         self._gated_since: float | None = None  # time of the first of the ranges gated out in a row
         p = params
-        q = np.concatenate([p.process_noise_position, p.process_noise_velocity,
-                            p.process_noise_attitude, p.process_noise_rate])
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
-        super().__init__(self._fx_batch, x0, P0, t0, q, p.sigma_points, EULER_IDX, p.late_tolerance_s)
+        super().__init__(self._fx_batch, x0, P0, t0, self._process_noise(p), p.sigma_points, EULER_IDX,
+                         p.late_tolerance_s)
         # The model's own step, built once in CasADi and mapped over the sigma points: the same
         # expressions as model.step on numpy, 15x faster than one call per point.
         x, u, h = ca.SX.sym("x", 12), ca.SX.sym("u", 4), ca.SX.sym("h")
         step = ca.Function("f_q", [x, u, h], [model.step(x, u, dt=h, substeps=1)])
         self._step_all = step.map(self.points.num_sigmas())
+        self.retune(p)
+
+    @staticmethod
+    def _process_noise(p: QuadEstimatorParams) -> np.ndarray:
+        return np.concatenate([p.process_noise_position, p.process_noise_velocity,
+                               p.process_noise_attitude, p.process_noise_rate])
+
+    def retune(self, params: QuadEstimatorParams) -> None:
+        """New noise, tolerances and gate from the next predict or update on, keeping the state.
+
+        The sigma-point scaling is built in (a change is refused: ValueError); the initial
+        std only matters at a start.
+        """
+        if params.sigma_points != self.params.sigma_points:
+            raise ValueError("ukf.sigma_points cannot change while the filter runs")
+        self.params = p = params
+        self.set_process_noise(self._process_noise(p), p.late_tolerance_s)
         self._R_imu = np.diag(np.concatenate([p.attitude_std_rad, [p.rate_std_radps] * 3]) ** 2)
         self._R_velocity = np.diag(np.asarray(p.velocity_std_mps) ** 2)
 

@@ -137,6 +137,14 @@ class TimedUKF:
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         self.t = float(t)
 
+    def set_process_noise(self, q_density: Any, late_tolerance_s: float) -> None:
+        """White-noise densities (one per state) and the late tolerance, from the next step on."""
+        q = np.asarray(q_density, dtype=float)
+        if q.shape != self._q.shape:
+            raise ValueError(f"{q.shape[0] if q.ndim else 1} process noise densities for {self._q.shape[0]} states")
+        self._q = q ** 2
+        self.late_tolerance_s = float(late_tolerance_s)
+
     def _accept(self, stream: str, t: float, *values: Any) -> bool:
         """Gate a measurement (module docstring) and bring the filter to its time."""
         if not np.isfinite(t) or not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in values):

@@ -9,6 +9,7 @@ after ``max_failures`` such periods the command is hover; every command is clipp
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import sys
@@ -24,7 +25,7 @@ from uav_landing.control import ControlOutput
 from uav_landing.models import PlatformGeometry
 from uav_landing.nmpc.jit import cache_dir
 from uav_landing.nmpc.problem import CostTerms, InnerSolution, InnerSolver, compile_solver, predict_platform
-from uav_landing.params import ModelParams, MpcParams, load_model_params, load_mpc_params
+from uav_landing.params import InputBounds, ModelParams, MpcParams, load_model_params, load_mpc_params
 
 HOVER = np.zeros(4)
 
@@ -65,6 +66,26 @@ class NmpcController:
         self.plan: _Plan | None = None
         self.failures = 0
         self.done = False
+
+    def retune(self, mpc: MpcParams, input_bounds: InputBounds) -> None:
+        """New cost weights, input bounds u_B and search radius r, used from the next step on.
+
+        They are NLP parameters or outer-loop settings, so nothing is rebuilt. What the solvers
+        were built from (K_max, K_init, the solver and constraint settings, the superellipse
+        exponent mu) cannot change here: ValueError names it.
+        """
+        fixed = {"mpc.horizon.K_max": (mpc.horizon.K_max, self.mpc.horizon.K_max),
+                 "mpc.horizon.K_init": (mpc.horizon.K_init, self.mpc.horizon.K_init),
+                 "mpc.solver": (mpc.solver, self.mpc.solver),
+                 "mpc.constraints": (mpc.constraints, self.mpc.constraints),
+                 "model.input_bounds.mu": (input_bounds.mu, self.model.input_bounds.mu)}
+        changed = [name for name, (new, old) in fixed.items() if new != old]
+        if changed:
+            raise ValueError(f"built into the solvers, cannot change while running: {', '.join(changed)}")
+        self.model = dataclasses.replace(self.model, input_bounds=input_bounds)
+        self.mpc = mpc
+        self.terms.model, self.terms.mpc = self.model, mpc  # the NLPs read both at every solve
+        self.u_B = np.array(input_bounds.u_B)
 
     @classmethod
     def from_files(cls, paths: Iterable[str | Path], model: ModelParams | None = None,

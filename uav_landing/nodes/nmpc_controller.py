@@ -1,8 +1,11 @@
 """nmpc_controller: the estimates -> the variable-horizon NMPC -> /uav_landing/command (DESIGN.md 3).
 
-- Parameters: ``model.*`` (ModelParams, read-only) and ``mpc.*`` (MpcParams; horizon and solver
-  read-only, the weights declared but only read at start-up for now), defaults from the installed
-  ardrone_pioneer.yaml; one NmpcController is built from them at start-up. ``stale_timeout_s``.
+- Parameters: ``model.*`` (ModelParams) and ``mpc.*`` (MpcParams), defaults from the installed
+  ardrone_pioneer.yaml; one NmpcController is built from them at start-up. Live, from the next
+  period on (``ros2 param set``, validated against the schema's ranges): ``mpc.weights.*``,
+  ``model.input_bounds.{zdot,phi,theta,r}_B`` and ``mpc.horizon.search_radius``; the rest is
+  read-only (built into the solvers, or the model the estimators share). ``stale_timeout_s``
+  (read at every tick).
 - Inputs, all SENSOR_QOS (best effort: matches a reliable or best-effort publisher, only the
   newest sample matters): ``/uav_landing/quad_state`` (Odometry, pose in odom, twist in the
   body frame), ``/uav_landing/platform_state`` (Odometry: the robot's pose, twist linear.x = v,
@@ -42,10 +45,10 @@ from visualization_msgs.msg import MarkerArray
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, rotation_of, spin_node,
-                                      stamp_s, ThrottledWarner)
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range,
+                                      read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.nodes.rviz import LandingMarkers
-from uav_landing.params import ModelParams, MpcParams, config_dir, read_ros_yaml
+from uav_landing.params import InputBounds, ModelParams, MpcParams, config_dir, read_ros_yaml
 
 NAME = "nmpc_controller"
 FRAME_ID = "odom"
@@ -90,9 +93,14 @@ class NmpcControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
         yaml = read_ros_yaml(config_dir() / "ardrone_pioneer.yaml", NAME)
-        self.model: ModelParams = declare_from_schema(self, ModelParams, "model.", yaml.get("model", {}), ["model"])
-        self.mpc: MpcParams = declare_from_schema(self, MpcParams, "mpc.", yaml.get("mpc", {}),
-                                                  ["mpc.horizon", "mpc.solver", "mpc.constraints"])
+        # Live (take effect at the next period): the cost weights, the input bounds u_B and the
+        # search radius, all NLP parameters or outer-loop settings. The rest was built into the
+        # solvers or is the model the estimators share.
+        self.model: ModelParams = declare_from_schema(self, ModelParams, "model.", yaml.get("model", {}), [
+            "model.quadrotor", "model.low_level", "model.input_bounds.mu", "model.camera", "model.superellipsoid",
+            "model.platform", "model.dt", "model.integrator", "model.substeps"])
+        self.mpc: MpcParams = declare_from_schema(self, MpcParams, "mpc.", yaml.get("mpc", {}), [
+            "mpc.horizon.K_max", "mpc.horizon.K_init", "mpc.solver", "mpc.constraints"])
         self.declare_parameter("stale_timeout_s", 0.3, ParameterDescriptor(
             description="[s] an estimate older than this (header stamp vs node clock) means hover",
             floating_point_range=[float_range(0.01, 10.0)]))
@@ -124,6 +132,18 @@ class NmpcControllerNode(Node):
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/abort", self._on_abort)
         self.create_timer(self.model.dt, self._tick)
+        self.add_post_set_parameters_callback(self._on_params_set)
+
+    def _on_params_set(self, params) -> None:
+        if not any(p.name.startswith(("mpc.", "model.input_bounds.")) for p in params):
+            return
+        # Validated already (the schema's on-set callback); the executor runs this between
+        # ticks, so the next period solves with the new values.
+        self.mpc = read_params(self, MpcParams, "mpc.")
+        bounds = read_params(self, InputBounds, "model.input_bounds.")
+        self.controller.retune(self.mpc, bounds)
+        self.model = self.controller.model
+        self.get_logger().info("parameters changed: " + ", ".join(p.name for p in params))
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_estimate(self, stream: str, conv, msg) -> None:

@@ -15,8 +15,9 @@ gating (stale / NaN / numerically rejected updates) live there.
 - Initialisation: from the first marker pose with a quad state paired to it, the robot's pose is
   ``robot_pose_from_marker`` (exact inversion of the measurement), v = omega = 0, P0 from
   ``ukf.initial_std``; the filter's clock starts at that image stamp. Nothing is published
-  before. A change of any ``ukf.*`` / ``model.platform.*`` / ``model.camera.*`` parameter
-  rebuilds the models and re-initialises at the next marker pose.
+  before. A change of the filter's noise or tolerance (``ukf.*``; ``ukf.sigma_points`` is
+  read-only) takes effect at once and keeps the estimate; a change of ``model.platform.*`` /
+  ``model.camera.*`` rebuilds the models and re-initialises at the next marker pose.
 - Outputs at ``publish_rate_hz`` on the node clock's now (``robot_state(now)`` / ``inputs(now)``,
   which predict without moving the filter): the robot keeps being published, with growing
   covariance, through marker loss.
@@ -68,7 +69,7 @@ class PlatformEstimatorNode(Node):
         super().__init__(NAME, **kwargs)
         est = read_ros_yaml(config_dir() / "estimators.yaml", NAME)
         model = read_ros_yaml(config_dir() / "ardrone_pioneer.yaml", NAME).get("model", {})
-        declare_from_schema(self, PlatformEstimatorParams, UKF_PREFIX, est.get("ukf", {}))
+        declare_from_schema(self, PlatformEstimatorParams, UKF_PREFIX, est.get("ukf", {}), ["ukf.sigma_points"])
         declare_from_schema(self, PlatformParams, PLATFORM_PREFIX, model.get("platform", {}))
         declare_from_schema(self, CameraParams, CAMERA_PREFIX, model.get("camera", {}))
         d = self.declare_parameter
@@ -111,10 +112,18 @@ class PlatformEstimatorNode(Node):
         self._init_helper = PlatformUKF(self.geometry, self.camera, self.params, np.zeros(8))
 
     def _on_params_set(self, params) -> None:
-        if any(p.name.startswith((UKF_PREFIX, PLATFORM_PREFIX, CAMERA_PREFIX)) for p in params):
-            self._build_models()  # validated already by the schema's on-set callback
-            self.ukf = None
-            self.get_logger().info("parameters changed: re-initialising at the next marker pose")
+        names = [p.name for p in params]
+        if any(n.startswith((PLATFORM_PREFIX, CAMERA_PREFIX)) for n in names) or self.ukf is None:
+            # Validated already by the schema's on-set callback. New geometry makes the state's
+            # meaning change: start again from the next marker pose.
+            if any(n.startswith((UKF_PREFIX, PLATFORM_PREFIX, CAMERA_PREFIX)) for n in names):
+                self._build_models()
+                self.ukf = None
+                self.get_logger().info("parameters changed: re-initialising at the next marker pose")
+        elif any(n.startswith(UKF_PREFIX) for n in names):
+            self._build_models()
+            self.ukf.retune(self.params)  # noise only: the estimate goes on
+            self.get_logger().info("parameters changed: " + ", ".join(names))
 
     # -- inputs -----------------------------------------------------------------------------
 

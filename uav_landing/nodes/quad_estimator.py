@@ -50,8 +50,8 @@ from uav_landing.estimation import QuadUKF
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import QuadrotorModel
 from uav_landing.models.mobile_robot import ground_normal
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, spin_node, stamp_s,
-                                      ThrottledWarner)
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, read_params,
+                                      spin_node, stamp_s, ThrottledWarner)
 from uav_landing.params import (LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
                                 read_ros_yaml)
 
@@ -83,8 +83,10 @@ class QuadEstimatorNode(Node):
         super().__init__(NAME, **kwargs)
         est = read_ros_yaml(config_dir() / "estimators.yaml", NAME).get("ukf", {})
         model = read_ros_yaml(config_dir() / "ardrone_pioneer.yaml", NAME).get("model", {})
-        # Read-only: the filter is built once (a change would need a restart anyway).
-        self.params: QuadEstimatorParams = declare_from_schema(self, QuadEstimatorParams, UKF_PREFIX, est, ["ukf"])
+        # Live: noise, tolerances and the altitude gate (QuadUKF.retune, state kept). The sigma
+        # points are built into the filter, and the initial std is used only at its start.
+        self.params: QuadEstimatorParams = declare_from_schema(self, QuadEstimatorParams, UKF_PREFIX, est,
+                                                               ["ukf.sigma_points", "ukf.initial_std"])
         body = declare_from_schema(self, QuadrotorParams, "model.quadrotor.", model.get("quadrotor", {}), ["model"])
         gains = declare_from_schema(self, LowLevelGains, "model.low_level.", model.get("low_level", {}), ["model"])
         # The model's dt/integrator are unused: QuadUKF integrates with its own max_step_s.
@@ -125,6 +127,14 @@ class QuadEstimatorNode(Node):
         self.create_subscription(TwistStamped, "/uav_landing/command_applied", self._on_command, COMMAND_QOS)
         self.create_timer(1.0 / g("publish_rate_hz").value, self._publish)
         self.create_timer(1.0, self._diagnose)
+        self.add_post_set_parameters_callback(self._on_params_set)
+
+    def _on_params_set(self, params) -> None:
+        if any(p.name.startswith(UKF_PREFIX) for p in params):
+            self.params = read_params(self, QuadEstimatorParams, UKF_PREFIX)  # validated already
+            if self.ukf is not None:
+                self.ukf.retune(self.params)
+            self.get_logger().info("parameters changed: " + ", ".join(p.name for p in params))
 
     # -- input checks ------------------------------------------------------------------------
     def _drop(self, stream: str, reason: str, detail: str) -> None:
