@@ -47,8 +47,11 @@ def odom(t, x):
     return msg
 
 
-def platform_msgs(t, x_m, u_m):
+def platform_msgs(t, x_m, u_m, input_std=(0.01, 0.01)):
     s = odom(t, x_m)
+    cov = [0.0] * 36
+    cov[0], cov[35] = input_std[0] ** 2, input_std[1] ** 2
+    s.twist.covariance = cov
     s.twist.twist.linear.x, s.twist.twist.linear.y, s.twist.twist.linear.z = float(u_m[0]), 0.0, 0.0
     s.twist.twist.angular.x, s.twist.twist.angular.y, s.twist.twist.angular.z = 0.0, 0.0, float(u_m[1])
     i = TwistStamped()
@@ -95,10 +98,10 @@ class Rig(ProbeRig):
         self.clock_pub.publish(msg)
         assert self.spin_until(lambda: self.node.get_clock().now().nanoseconds >= round(t * 1e9))
 
-    def publish_estimates(self, quad=None):
+    def publish_estimates(self, quad=None, input_std=(0.01, 0.01)):
         n = dict(self.node.dropped), {s: v[0] for s, v in self.node.est.items()}
         self.quad_pub.publish(quad or odom(self.t, self.x_q))
-        s, i = platform_msgs(self.t, self.x_m, self.u_m)
+        s, i = platform_msgs(self.t, self.x_m, self.u_m, input_std)
         self.plat_pub.publish(s)
         self.input_pub.publish(i)
         # each stream either stored (stamp = now) or dropped
@@ -250,3 +253,13 @@ def test_live_tuning_through_set_parameters(rig):
     assert not res.successful and "read-only" in res.reason
     assert rig.node.get_parameter("model.input_bounds.phi_B").value == 0.1
     assert rig.node.controller.mpc.horizon.K_max == 10
+
+
+def test_start_waits_for_the_robots_motion_to_settle(rig):
+    """A landing flown on a barely initialised robot velocity coasts through the marker loss with it."""
+    rig.publish_estimates(input_std=(0.3, 0.02))  # as the platform UKF's first outputs
+    res = rig.call(rig.start)
+    assert not res.success and "platform motion not settled" in res.message and "0.300" in res.message
+    rig.publish_estimates(input_std=(0.05, 0.04))  # settled
+    res = rig.call(rig.start)
+    assert res.success, res.message

@@ -25,7 +25,9 @@
   tick. So the solve time never delays a command, and a command never flies a period early.
 - An estimate older than ``stale_timeout_s`` (header stamp vs node clock) or missing: hover, the
   reason in /diagnostics (and a throttled warning in flight); the state is kept, so the flight
-  resumes once the estimates are fresh again. ~/start is refused until all are fresh.
+  resumes once the estimates are fresh again. ~/start is refused until all are fresh and the
+  platform estimate's std of v and omega (its twist covariance) are within
+  ``start_max_input_std``.
 """
 
 from __future__ import annotations
@@ -104,6 +106,12 @@ class NmpcControllerNode(Node):
         self.declare_parameter("stale_timeout_s", 0.3, ParameterDescriptor(
             description="[s] an estimate older than this (header stamp vs node clock) means hover",
             floating_point_range=[float_range(0.01, 10.0)]))
+        self.declare_parameter("start_max_input_std", [0.07, 0.07], ParameterDescriptor(
+            description="[m/s, rad/s] ~/start is refused until platform_state's std of v and omega "
+                        "are at most these: a landing flown on an unsettled robot velocity coasts "
+                        "through the marker loss with it (0.05 m/s off is 5 cm at touchdown). The estimate starts at "
+                        "0.5 m/s and settles near 0.05 within about 1.5 s of marker poses"))
+        self.input_std = (math.inf, math.inf)
         self.controller = NmpcController(self.model, self.mpc)
         self.quad_model = QuadrotorModel.from_params(self.model)
         self.K_max = self.mpc.horizon.K_max
@@ -154,6 +162,9 @@ class NmpcControllerNode(Node):
             self.warner.warn(f"nan.{stream}", f"dropped a non-finite /uav_landing/{stream} message")
             return
         self.est[stream] = (t, value)
+        if stream == "platform_state":
+            c = msg.twist.covariance  # v is linear.x, omega angular.z (REP 103 twist order)
+            self.input_std = (math.sqrt(max(c[0], 0.0)), math.sqrt(max(c[35], 0.0)))
 
     def _ages(self) -> dict[str, float]:
         now = self.get_clock().now().nanoseconds * 1e-9
@@ -186,8 +197,17 @@ class NmpcControllerNode(Node):
         return np.asarray(x_q, dtype=float), np.asarray(x_m, dtype=float), u_m
 
     # -- services ----------------------------------------------------------------------------
+    def _unsettled_reason(self) -> str | None:
+        """Why the robot's motion is not yet known well enough to start a landing, or None."""
+        limit_v, limit_w = self.get_parameter("start_max_input_std").value
+        sd_v, sd_w = self.input_std
+        if not (sd_v <= limit_v and sd_w <= limit_w):
+            return (f"platform motion not settled: std v {sd_v:.3f} m/s (max {limit_v:g}), "
+                    f"omega {sd_w:.3f} rad/s (max {limit_w:g})")
+        return None
+
     def _on_start(self, _req, res: Trigger.Response) -> Trigger.Response:
-        reason = self._stale_reason(self._ages())
+        reason = self._stale_reason(self._ages()) or self._unsettled_reason()
         if self.state in FLYING:
             reason = f"already flying ({self.state})"
         if reason is None:
