@@ -18,6 +18,8 @@ CONSOLE_SCRIPTS: list[str] = [
     "platform_estimator = uav_landing.nodes.platform_estimator:main",
     "sim_plant = uav_landing.nodes.sim_plant:main",
     "nmpc_controller = uav_landing.nodes.nmpc_controller:main",
+    "flight_recorder = uav_landing.nodes.flight_recorder:main",
+    "bag_player = uav_landing.nodes.bag_player:main",
 ]
 
 setup(
