@@ -13,6 +13,7 @@ CONSOLE_SCRIPTS: list[str] = [
     "uav-landing-bench = uav_landing.bench:main",
     "uav-landing-stack = uav_landing.stack:main",
     "uav-landing-report = uav_landing.report:main",
+    "uav-landing-replay = uav_landing.replay:main",
     "driver_bridge = uav_landing.nodes.driver_bridge:main",
     "marker_detector = uav_landing.nodes.marker_detector:main",
     "quad_estimator = uav_landing.nodes.quad_estimator:main",

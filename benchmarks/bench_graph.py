@@ -122,7 +122,7 @@ def main() -> None:
             params_file = work / "params.yaml"
             stack.write_params(stack.build_params(scenario_path, scenario, (), args.real_time_factor), params_file)
             model_params = load_model_params(params_file)
-            metrics, info = stack.run_stack(scenario, model_params, params_file, work, 300.0)
+            metrics, info, _ = stack.run_stack(scenario, model_params, params_file, work, 300.0)
         a = analyse(logs[-1], model_params.dt)
         print(f"=== run {run + 1}/{args.runs}: {scenario.name}, real-time factor {args.real_time_factor:g}")
         print(summary(metrics))

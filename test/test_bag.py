@@ -355,7 +355,8 @@ def test_recorder_stamps_with_sim_time(context, tmp_path):
     finally:
         rig.close()
     msgs = list(read_messages(out, ["/uav_landing/status"]))
-    assert [(t, s) for t, _, s, _ in msgs] == [("/uav_landing/status", 42_000_000_000)]
+    # the sim time, 1 ns later: /clock itself was recorded at 42 s, and ties are nudged to keep the order
+    assert [(t, s) for t, _, s, _ in msgs] == [("/uav_landing/status", 42_000_000_001)]
     assert bag_info(out)["custom_data"]["use_sim_time"] == "true"
 
 

@@ -83,7 +83,7 @@ def test_bad_input_exits_2(tmp_path):
 def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(tmp_path):
     out = tmp_path / "run.json"
     proc = subprocess.run([*STACK, "--scenario", str(PAPER), "--params", str(_no_jit(tmp_path)),
-                           "--json", str(out), "--timeout", "90"],
+                           "--json", str(out), "--timeout", "90", "--out", str(tmp_path / "flight")],
                           capture_output=True, text=True, timeout=150)
     assert proc.returncode in (0, 1), proc.stderr
     m = json.loads(out.read_text())
@@ -97,6 +97,24 @@ def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(
     assert len(pids) == 6
     assert _alive(pids) == []
     assert "outcome" in proc.stdout
+    # the flight is on disk: a bag, and a report whose summary is the printed one
+    live = {k: v for k, v in m.items() if k != "run"}
+    assert json.loads((tmp_path / "flight" / "report" / "summary.json").read_text()) == live
+    assert (tmp_path / "flight" / "report" / "inputs.png").stat().st_size > 10_000
+    from uav_landing.report import main as report_main
+
+    assert report_main([str(tmp_path / "flight" / "bag"), "-o", str(tmp_path / "again")]) == 0
+    assert json.loads((tmp_path / "again" / "summary.json").read_text()) == live
+    # replaying the bag through the estimators gives back what they estimated in flight
+    from uav_landing.replay import main as replay_main
+
+    assert replay_main([str(tmp_path / "flight" / "bag"), "--json", str(tmp_path / "replay.json")]) == 0
+    r = json.loads((tmp_path / "replay.json").read_text())
+    assert r["replay"]["lost_in_handover"] == 0 and r["replay"]["controller_started"]
+    assert r["quad"]["replayed_vs_recorded_position_rms_m"] < 0.01  # the same filter on the same inputs
+    assert r["quad"]["replayed_vs_truth_position_rms_m"] < 0.05
+    assert r["platform"]["replayed_vs_truth_position_rms_m"] < 0.1
+    assert r["commands"]["compared"] >= 0.8 * r["commands"]["recorded"] > 0
 
 
 @pytest.mark.slow

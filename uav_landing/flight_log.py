@@ -142,9 +142,10 @@ def odom_offset(est: list[tuple], truth: list[tuple], t_from: float = 0.0) -> np
 
 
 def rms_errors(est: list[tuple], truth: list[tuple], t_end: float | None,
-               offset: np.ndarray | None = None) -> tuple[float | None, float | None]:
+               offset: np.ndarray | None = None, t_start: float = 0.0) -> tuple[float | None, float | None]:
     """RMS position [m] and attitude [deg] error of estimates (shifted by ``offset``) against the
-    ground truth at the nearest stamp (within 10 ms), up to plant time ``t_end``."""
+    ground truth at the nearest stamp (within 10 ms), from plant time ``t_start`` to ``t_end``
+    (the flight: the filters' start-up transients during the hold are not the flight's)."""
     if not est or not truth:
         return None, None
     shift = np.zeros(3) if offset is None else np.asarray(offset)
@@ -152,7 +153,7 @@ def rms_errors(est: list[tuple], truth: list[tuple], t_end: float | None,
     pos, att = [], []
     for row in est:
         t = row[0]
-        if t <= 0.0 or (t_end is not None and t > t_end + 1e-6):
+        if t <= 0.0 or t < t_start - 1e-9 or (t_end is not None and t > t_end + 1e-6):
             continue
         i = int(np.searchsorted(T[:, 0], t))
         j = min((j for j in (i - 1, i) if 0 <= j < len(T)), key=lambda j: abs(T[j, 0] - t))
@@ -214,8 +215,8 @@ def flight_metrics(log: FlightLog, model_params: Any, scenario_name: str,
         "start_time_s": t0,
     }
     offset = odom_offset(log.est_q, log.truth_q, t0)
-    qp, qa = rms_errors(log.est_q, log.truth_q, t_end, offset)
-    mp, _ = rms_errors(log.est_m, log.truth_m, t_end, offset)
+    qp, qa = rms_errors(log.est_q, log.truth_q, t_end, offset, t0)
+    mp, _ = rms_errors(log.est_m, log.truth_m, t_end, offset, t0)
     m["estimator"] = {"quad_position_rms_m": qp, "quad_attitude_rms_deg": qa, "platform_position_rms_m": mp,
                       "odom_offset_m": None if offset is None else [float(v) for v in offset],
                       "quad_samples": len(log.est_q), "platform_samples": len(log.est_m)}
@@ -229,8 +230,8 @@ def summary(m: dict[str, Any]) -> str:
     text = format_summary(m)
     e = m["estimator"]
     f = lambda v, fmt, u: "-" if v is None else f"{v:{fmt}}{u}"  # noqa: E731
-    text += (f"\nestimators    quad position RMS {f(e['quad_position_rms_m'], '.3f', ' m')} (odom aligned at "
-             f"the start), attitude RMS {f(e['quad_attitude_rms_deg'], '.2f', ' deg')}; platform position RMS "
+    text += (f"\nestimators    quad position RMS {f(e['quad_position_rms_m'], '.3f', ' m')} (over the flight, odom "
+             f"aligned at its start), attitude RMS {f(e['quad_attitude_rms_deg'], '.2f', ' deg')}; platform position RMS "
              f"{f(e['platform_position_rms_m'], '.3f', ' m')}")
     if m.get("failure"):
         text += f"\nfailure       {m['failure']}"

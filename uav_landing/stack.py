@@ -18,6 +18,13 @@ records ground truth, estimates, commands, horizons, status and solve times, and
 /sim/outcome. Every child is started in its own process group and stopped at the end, on
 failure and on Ctrl-C (SIGINT, then SIGTERM, then SIGKILL).
 
+Every flight goes to ``--out`` (default ``runs/<YYYYmmdd-HHMMSS>-<scenario>/``): ``bag/``, a
+rosbag2 bag (mcap, Jazzy metadata, message definitions) of every graph topic but the camera
+image (``--record-images`` adds it, ``--no-record`` records nothing) with the parameter file
+and the scenario name in its ``custom_data``; and ``report/`` (uav-landing-report's summary and
+figures). The runner's FlightLog is fed from the recorded messages themselves, in recorded
+order, so ``uav-landing-report <out>/bag`` reproduces the printed summary exactly.
+
 Exit code 0 when the drone landed, 1 otherwise (crash, timeout, a node failed), 2 on bad input.
 """
 
@@ -68,6 +75,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="write the generated parameter file and exit without running")
     p.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF, metavar="F",
                    help=f"sim time per wall time (default {DEFAULT_RTF}: every node keeps up on 2 cores)")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="where the bag and the report go (default runs/<YYYYmmdd-HHMMSS>-<scenario>)")
+    p.add_argument("--no-record", action="store_true", help="record no bag (the report is still written)")
+    p.add_argument("--record-images", action="store_true",
+                   help="record the camera image too (20 MB per second of flight)")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage (default mcap)")
     p.add_argument("--timeout", type=float, default=420.0, metavar="S",
                    help="wall-clock limit of the whole run (default 420 s: the first run compiles the "
                         "solvers, about 90 s on 2 cores)")
@@ -224,6 +237,14 @@ class Processes:
 
 
 # -- the runner node -------------------------------------------------------------------------
+def recorded_topics(images: bool = False) -> dict[str, str]:
+    """What the stack records by default: every graph topic, the camera image only when asked
+    (640x360 bgr8 at 30 Hz is 20 MB per second of flight; the marker poses it gives are recorded)."""
+    from uav_landing.bag.topics import GRAPH_TOPICS
+
+    return {t: m for t, m in GRAPH_TOPICS.items() if images or t != "/ardrone/front/image_raw"}
+
+
 def _subscribe_log(node, log: FlightLog) -> None:
     """Feed ``log`` from the graph's topics, each with the QoS its publisher offers."""
     import importlib
@@ -247,8 +268,15 @@ def _raise_interrupt(signum, _frame) -> None:
     raise KeyboardInterrupt
 
 
-def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, timeout: float) -> tuple[dict, dict]:
-    """Start the graph, fly, stop it; returns (metrics, info)."""
+def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, timeout: float,
+              bag: Path | None = None, topics: dict[str, str] | None = None,
+              storage: str = "mcap") -> tuple[dict, dict, FlightLog]:
+    """Start the graph, fly, stop it; returns (metrics, info, the flight's log).
+
+    With ``bag``, the flight's ``topics`` (default: every graph topic but the camera image) are
+    recorded there, and the FlightLog is fed from the very messages recorded, in the order
+    recorded: a report from the bag then sees what the live summary saw.
+    """
     env = dict(os.environ)
     domain = str(1 + os.getpid() % 100)
     env.update({"ROS_DOMAIN_ID": domain, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -274,7 +302,23 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
     rec = FlightLog()
-    _subscribe_log(node, rec)
+    writer = recorder = None
+    if bag is None:
+        _subscribe_log(node, rec)
+    else:
+        from uav_landing.bag import BagWriter, deserialize
+        from uav_landing.bag.recorder import Recorder
+
+        writer = BagWriter(bag, storage)
+        writer.set_custom_data("params_yaml", Path(params_file).read_text())
+        writer.set_custom_data("scenario", scenario.name)
+        topics = dict(topics or recorded_topics())
+
+        def feed(topic: str, msgtype: str, data: bytes) -> None:
+            if topic in TOPICS:
+                rec.feed(topic, deserialize(msgtype, data))
+
+        recorder = Recorder(node, writer, topics, on_message=feed)
 
     def spin_until(cond, what: str, until: float) -> None:
         while not cond():
@@ -334,6 +378,13 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             procs.stop()
         finally:
             info["wall_s"] = time.monotonic() - t0
+            if writer is not None:
+                recorder.stop()
+                if failure:
+                    writer.set_custom_data("failure", failure)
+                writer.close()
+                info["bag"] = {"path": str(bag), "messages": sum(recorder.counts.values()),
+                               "failed_writes": recorder.failed}
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=context)
@@ -355,8 +406,9 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             if tail:
                 info.setdefault("log_tails", {})[name] = tail
     metrics = flight_metrics(rec, model_params, scenario.name, failure)
+    info["runner_cpu_s"] = round(time.process_time(), 2)
     metrics["run"] = info
-    return metrics, info
+    return metrics, info, rec
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -366,9 +418,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     from uav_landing.sim.scenario import ScenarioError, load_scenario
 
-    for out in (args.json, args.write_params):
-        if out is not None and not out.resolve().parent.is_dir():
-            return _error(f"cannot write {out}: no such directory")
+    for path in (args.json, args.write_params):
+        if path is not None and not path.resolve().parent.is_dir():
+            return _error(f"cannot write {path}: no such directory")
     if args.timeout <= 0:
         return _error("--timeout must be positive")
     if not 0.0 < args.real_time_factor <= 10.0:
@@ -391,10 +443,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             write_params(doc, args.write_params)
             print(f"wrote {args.write_params}")
             return 0
+        out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario.name}"
+        bag = None if args.no_record else out / "bag"
         try:
-            metrics, info = run_stack(scenario, model_params, params_file, work, args.timeout)
-        except FileNotFoundError as exc:
+            out.mkdir(parents=True, exist_ok=True)
+            if bag is not None and bag.exists():
+                return _error(f"{bag} exists already: choose another --out")
+            metrics, info, log = run_stack(scenario, model_params, params_file, work, args.timeout, bag,
+                                           recorded_topics(args.record_images), args.storage)
+        except (FileNotFoundError, OSError) as exc:
             return _error(str(exc))
+        from uav_landing.report import write_report
+
+        report = {k: v for k, v in metrics.items() if k != "run"}  # what a bag can reproduce
+        written = write_report(log, model_params, scenario.name, out / "report", metrics=report)
     print(summary(metrics))
     print(f"wall time     {info['wall_s']:.1f} s (nodes ready after {info.get('nodes_ready_s', float('nan')):.1f} s)")
     if info.get("log_tails"):
@@ -402,6 +464,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"--- {name} log (last lines)\n{tail}", file=sys.stderr)
     if args.json:
         args.json.write_text(json.dumps(metrics, indent=2, default=str) + "\n")
+    if bag is not None:
+        print(f"bag           {bag} ({info['bag']['messages']} messages)")
+    print(f"report        {written['summary.md']} and {len(written) - 2} figures beside it")
     return 0 if metrics["landed"] else 1
 
 

@@ -9,7 +9,7 @@ recording cheap (the issue allows it 10 % of the stack's CPU; benchmarks/bench_r
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from rclpy.node import Node
@@ -39,11 +39,15 @@ class Recorder:
     Every topic is added to the bag at once, so a topic nobody published still shows in the bag
     (with 0 messages), which tells the reader it was listened to. ``qos`` overrides the kind
     ("sensor" or "reliable") of some topics; the others follow :func:`uav_landing.bag.qos_kind`.
+    Stamps are the node clock's receive time, nudged to be strictly increasing so that the bag
+    keeps the arrival order; ``on_message(topic, msgtype, data)``, if given, sees every message
+    right after it is written (the stack feeds its FlightLog from it).
     Raises BagError for a type without a Python module or a topic the writer refuses.
     """
 
     def __init__(self, node: Node, writer: BagWriter, topics: Mapping[str, str],
-                 qos: Mapping[str, str] | None = None) -> None:
+                 qos: Mapping[str, str] | None = None,
+                 on_message: Callable[[str, str, bytes], None] | None = None) -> None:
         self.node = node
         self.writer = writer
         self._clock = node.get_clock()
@@ -51,25 +55,34 @@ class Recorder:
         self.failed = 0
         """Messages the writer refused (disk full, bag closed); each logged, throttled."""
         self._subscriptions: list[Any] = []
+        self._on_message = on_message
+        self._last_ns = -1
         qos = qos or {}
         for topic, msgtype in topics.items():
             kind = qos.get(topic) or qos_kind(topic)
             cls = message_class(msgtype)  # BagError before anything is subscribed
             writer.add_topic(topic, msgtype, kind)
             self._subscriptions.append(node.create_subscription(
-                cls, topic, self._callback(topic), subscription_qos(kind), raw=True))
+                cls, topic, self._callback(topic, msgtype), subscription_qos(kind), raw=True))
 
-    def _callback(self, topic: str):
+    def _callback(self, topic: str, msgtype: str):
         write = self.writer.write
         now = self._clock.now
+        hook = self._on_message
 
         # One closure per topic, so the hot path is a clock read and a write, nothing else.
         def on_message(data: bytes) -> None:
+            # Strictly increasing stamps (+1 ns on a tie): many messages arrive within one /clock
+            # tick, and a bag is read back in stamp order, so ties would lose the arrival order.
+            t = max(now().nanoseconds, self._last_ns + 1)
+            self._last_ns = t
             try:
-                write(topic, now().nanoseconds, data)
+                write(topic, t, data)
             except BagError as exc:
                 self.failed += 1
                 self._warner.warn(topic, f"not recorded: {exc}")
+            if hook is not None:
+                hook(topic, msgtype, data)
         return on_message
 
     @property
