@@ -26,12 +26,16 @@ clean-venv:
 	rm -rf $(VENV)
 
 # The main job: the paper's landing (Section IV) through the whole ROS 2 node graph (rendered
-# camera, marker detector, both UKFs, NMPC, bridge, simulated plant), launch-free, with its
-# summary and metrics (JSON) under runs/demo/. The first run compiles the NMPC (about 90 s).
+# camera, marker detector, both UKFs, NMPC, bridge, simulated plant), launch-free: its summary,
+# a rosbag2 bag of the flight and its report (figures like the paper's, summary.md) under
+# runs/demo/. The first run compiles the NMPC (about 90 s).
 demo: $(STAMP)
-	@mkdir -p runs/demo
-	$(VENV)/bin/uav-landing-stack --scenario config/scenarios/paper.yaml --json runs/demo/paper_graph.json
-	@echo "metrics: runs/demo/paper_graph.json"
+	@rm -rf runs/demo/bag runs/demo/report
+	@# The report is written whatever the outcome; the exit code still says whether it landed.
+	$(VENV)/bin/uav-landing-stack --scenario config/scenarios/paper.yaml --out runs/demo \
+	  --json runs/demo/paper_graph.json; status=$$?; \
+	  echo "report: runs/demo/report/summary.md (figures beside it); replay: $(VENV)/bin/uav-landing-replay runs/demo/bag"; \
+	  exit $$status
 
 # The same scenario with perfect state feedback, without ROS, and its figure.
 demo-sim: $(STAMP)

@@ -1,6 +1,6 @@
 """The whole node graph on a scenario: sim speed, CPU per node and image-to-command latency.
 
-    .venv/bin/python benchmarks/bench_graph.py [SCENARIO] [--real-time-factor F] [--runs N]
+    .venv/bin/python benchmarks/bench_graph.py [SCENARIO] [--real-time-factor F] [--runs N] [--record]
 
 Runs uav-landing-stack's graph (``run_stack``, the same processes) N times (default 1) and
 prints, per run:
@@ -8,8 +8,9 @@ prints, per run:
 - outcome and touchdown figures (as uav-landing-stack prints them);
 - sim speed: sim time over wall time while the drone flies (from the start of the manoeuvre to
   the outcome), against the requested real-time factor;
-- CPU seconds of each node over the whole run (start-up included) and the share of the two
-  cores during the flight;
+- CPU seconds of each node and of the runner over the whole run (start-up included), and per
+  second of sim time; ``--record`` records the flight as uav-landing-stack does, so the two
+  runs' figures give recording's cost;
 - image-to-command latency, per marker pose of the flight: from the camera image's stamp to the
   /uav_landing/command that first carries it. The chain: marker_detector -> marker_pose (its
   wall-clock delay, measured at this process), platform_estimator -> the next platform_state,
@@ -105,6 +106,7 @@ def main() -> None:
     ap.add_argument("scenario", nargs="?", default=str(config_dir() / "scenarios" / "paper.yaml"))
     ap.add_argument("--real-time-factor", type=float, default=stack.DEFAULT_RTF)
     ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--record", action="store_true", help="record the flight as uav-landing-stack does (the bag is discarded)")
     args = ap.parse_args()
     scenario_path = Path(args.scenario)
     scenario = load_scenario(scenario_path)
@@ -122,14 +124,21 @@ def main() -> None:
             params_file = work / "params.yaml"
             stack.write_params(stack.build_params(scenario_path, scenario, (), args.real_time_factor), params_file)
             model_params = load_model_params(params_file)
-            metrics, info, _ = stack.run_stack(scenario, model_params, params_file, work, 300.0)
+            bag = work / "bag" if args.record else None
+            metrics, info, _ = stack.run_stack(scenario, model_params, params_file, work, 300.0, bag,
+                                               stack.recorded_topics())
         a = analyse(logs[-1], model_params.dt)
         print(f"=== run {run + 1}/{args.runs}: {scenario.name}, real-time factor {args.real_time_factor:g}")
         print(summary(metrics))
         print(f"sim speed     {a['speed']:.2f} x real time while flying (asked {args.real_time_factor:g})")
         cpu = info.get("cpu_s", {})
+        total = sum(cpu.values()) + info["runner_cpu_s"]
         print("CPU [s]       " + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items())
-              + f"  (sum {sum(cpu.values()):.1f} s over {info['wall_s']:.1f} s wall, start-up included)")
+              + f", runner {info['runner_cpu_s']:.2f}  (sum {total:.1f} s over {info['wall_s']:.1f} s wall, "
+              f"start-up included{'; recording' if args.record else ''})")
+        sim_s = (logs[-1].now() or 1.0)
+        print(f"CPU per sim s {total / sim_s:.2f} (nodes and runner, {sim_s:.2f} s of sim time)"
+              + (f"; bag {info['bag']['messages']} messages" if args.record else ""))
         print(f"image -> marker_pose        (wall) {_pct(a['detect'])}")
         print(f"marker_pose -> platform_state (wall) {_pct(a['estimate'])}")
         print(f"image -> command            (sim)  {_pct(a['total_sim'])}  (n = {len(a['total_sim'])})")
