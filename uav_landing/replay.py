@@ -163,9 +163,9 @@ def replay(bag: Path, controller: bool = True, reader: Any = None) -> tuple[Flig
             nodes.append(player)
             for n in nodes:
                 executor.add_node(n)
-            pubs = {topic: player.create_publisher(reader.message_class(msgtype), topic, subscription_qos(
-                "reliable" if topic == "/uav_landing/command_applied" else qos_kind(topic)))
-                for topic, msgtype, _ in {(t, m, b"") for t, m, _ in inputs}}
+            types = {topic: msgtype for topic, msgtype, _ in inputs}
+            pubs = {topic: player.create_publisher(reader.message_class(msgtype), topic, subscription_qos(qos_kind(topic)))
+                    for topic, msgtype in types.items()}
             for topic, msgtype in OUTPUTS.items():
                 player.create_subscription(reader.message_class(msgtype), topic,
                                            lambda m, t=topic: replayed.feed(t, m), subscription_qos(qos_kind(topic)))
