@@ -99,16 +99,25 @@ class BagWriter:
         if self.path.exists():
             raise BagError(f"{self.path} exists already: a bag is never written over")
         self._writer = Writer(self.path, version=METADATA_VERSION, storage_plugin=STORAGES[storage])
-        try:
-            self._writer.open()
-        except (WriterError, OSError) as exc:
-            raise BagError(f"cannot create bag {self.path}: {exc}") from None
         self._connections: dict[str, object] = {}
         self.counts: dict[str, int] = {}
         """Messages written per topic."""
         self.bytes_written = 0
         """Payload bytes written (the files on disk add the index and headers)."""
         self.closed = False
+        try:
+            self._writer.open()
+        except BaseException as exc:
+            # The caller never gets this writer to close (a failure, or Ctrl-C while the directory
+            # is made): leave no half-made bag behind; nothing was recorded into it. rosbags'
+            # WriterError here means another process made the directory since our check: not ours.
+            if isinstance(exc, WriterError) and self._writer.storage is None:
+                self.closed = True
+            else:
+                self.discard()
+            if isinstance(exc, (WriterError, OSError)):
+                raise BagError(f"cannot create bag {self.path}: {exc}") from None
+            raise
 
     # -- set-up ------------------------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, qos: str = RELIABLE) -> None:

@@ -217,8 +217,8 @@ def main(args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
+        executor = SingleThreadedExecutor()  # first: a Ctrl-C inside Executor() leaves a half-built one
         node = BagPlayer()
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.run(executor)
         n = sum(node.published.values())

@@ -13,14 +13,19 @@ directory exists, a type is unknown) is one logged line and exit code 1.
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from uav_landing.bag import GRAPH_TOPICS, KNOWN_TOPICS, STORAGES, BagError, BagWriter, message_class, message_definition
@@ -85,11 +90,17 @@ class FlightRecorder(Node):
             self.writer.set_custom_data("wall_start", datetime.now().astimezone().isoformat(timespec="seconds"))
             self.writer.set_custom_data("use_sim_time", str(bool(g("use_sim_time"))).lower())
             self.recorder = Recorder(self, self.writer, topics)
-        except BaseException:
-            self.writer.discard()  # nothing recorded yet: leave no directory in the way of a rerun
+            self._t0 = time.monotonic()
+            self.get_logger().info(f"recording {len(topics)} topics into {self.writer.path} ({self.writer.storage})")
+        except BaseException as exc:
+            # Before main() holds this node, nobody else would close the bag. Interrupted (Ctrl-C,
+            # SIGTERM shutting the context down): leave a valid, empty bag, as Ctrl-C promises.
+            # Failed: nothing was recorded, leave no directory in the way of a rerun.
+            if isinstance(exc, (KeyboardInterrupt, ExternalShutdownException)) or not self.context.ok():
+                self.writer.close()
+            else:
+                self.writer.discard()
             raise
-        self._t0 = time.monotonic()
-        self.get_logger().info(f"recording {len(topics)} topics into {self.writer.path} ({self.writer.storage})")
 
     def close(self) -> None:
         """Stop listening and finish the bag (metadata.yaml); safe to call twice."""
@@ -114,16 +125,42 @@ class FlightRecorder(Node):
             super().destroy_node()
 
 
+@contextmanager
+def _signals_ignored() -> Iterator[None]:
+    """A second Ctrl-C or SIGTERM is ignored inside the block (it would cut the bag's closing short).
+
+    Python-level handlers, not a thread's signal mask: Fast DDS's threads would take a
+    process-directed signal the main thread masks.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, lambda *_: None) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
 def main(args: list[str] | None = None) -> int:
     """Exit code 0 once the bag is closed, 1 (one logged line, no traceback) when it cannot be made or closed."""
     rclpy.init(args=args)
     node = None
     code = 0
     try:
+        # The executor first: a Ctrl-C inside rclpy's Executor() leaves a half-built one (a
+        # traceback from its __del__), and the node's "recording" line means Ctrl-C is safe now.
+        executor = SingleThreadedExecutor()
         node = FlightRecorder()
-        rclpy.spin(node)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C / SIGTERM: the bag is closed below
+        pass  # Ctrl-C / SIGTERM: the bag is closed below (or was, if it came during start-up)
+    except _rclpy.RCLError:
+        if rclpy.ok():
+            raise
+        # SIGTERM shut the context down under rclpy's feet during start-up: a stop like any other
     except (BagError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
         # The bag cannot be made, or rclpy refused a parameter (`topics:=/a` is a string): one line.
         rclpy.logging.get_logger(NAME).error(" ".join(str(exc).split()))
@@ -131,7 +168,8 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             try:
-                node.destroy_node()
+                with _signals_ignored():
+                    node.destroy_node()
             except BagError as exc:
                 rclpy.logging.get_logger(NAME).error(str(exc))
                 code = 1
