@@ -23,6 +23,7 @@ from std_msgs.msg import Int32, String
 
 from uav_landing.bag import (GRAPH_TOPICS, BagError, BagReader, BagWriter, bag_info, deserialize, message_class,
                              message_definition, read_messages)
+from uav_landing.bag.recorder import subscription_qos
 from uav_landing.bag.writer import OFFERED_QOS
 from uav_landing.nodes.bag_player import BagPlayer
 from uav_landing.nodes.bag_player import main as player_main
@@ -390,7 +391,9 @@ def test_recorder_process_closes_the_bag_on_sigint(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert "Traceback" not in proc.stderr.read()
+    rest = proc.stderr.read()
+    assert "Traceback" not in rest, rest
+    assert (out / "metadata.yaml").is_file(), line + rest
     info = bag_info(out)  # metadata.yaml written: the bag opens
     assert info["message_count"] == 0 and set(info["topics"]) == set(GRAPH_TOPICS)
 
@@ -421,7 +424,9 @@ class PlayerRig(ProbeRig):
         self.executor.add_node(self.player)
         self.executor.add_node(self.probe)
         self.received = []  # (wall time, topic, bytes)
-        for topic, qos in (("/a", COMMAND_QOS), ("/b", SENSOR_QOS), ("/clock", SENSOR_QOS)):
+        # Deep queues: a loaded machine makes the player catch up in bursts, which depth 5 would drop.
+        for topic, qos in (("/a", subscription_qos("reliable")), ("/b", subscription_qos("sensor")),
+                           ("/clock", subscription_qos("sensor"))):
             cls = {"/a": String, "/b": Int32, "/clock": Clock}[topic]
             self.probe.create_subscription(
                 cls, topic, lambda d, t=topic: self.received.append((time.monotonic(), t, d)), qos, raw=True)
