@@ -33,6 +33,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml"))),
         (f"share/{PACKAGE}/config/scenarios", sorted(glob("config/scenarios/*.yaml"))),
+        (f"share/{PACKAGE}/config/dds", sorted(glob("config/dds/*.xml"))),
     ],
     install_requires=["setuptools"],
     extras_require={"test": ["pytest"]},

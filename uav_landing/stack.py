@@ -52,6 +52,7 @@ from uav_landing.params import ParameterError, config_dir, load_model_params, lo
 PROG = "uav-landing-stack"
 NODES = ("driver_bridge", "marker_detector", "quad_estimator", "platform_estimator", "nmpc_controller")
 PLANT = "sim_plant"
+DDS_PROFILE = config_dir() / "dds" / "fastdds_large_shm.xml"
 # The graph is six Python processes. On 2 cores at 1.0 the estimators and the controller fall
 # behind the sim during the manoeuvre (the estimates lag, the drone crashes at 3 m/s); at 0.5
 # one paper flight in three still did; at 0.25 they land. benchmarks/bench_graph.py measures
@@ -282,8 +283,14 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
     env.update({"ROS_DOMAIN_ID": domain, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
                 "ROS_LOG_DIR": str(work / "ros_log"), "PYTHONUNBUFFERED": "1"})
     env.pop("ROS_LOCALHOST_ONLY", None)
+    # Fast DDS's default 512 KiB shared-memory segment is smaller than one 640x360 bgr8 image:
+    # 27-44 % of the frames never reached marker_detector. A user's own profile wins.
+    if not (env.get("FASTRTPS_DEFAULT_PROFILES_FILE") or env.get("FASTDDS_DEFAULT_PROFILES_FILE")):
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(DDS_PROFILE)
     for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR"):
         os.environ[k] = env[k]
+    if "FASTRTPS_DEFAULT_PROFILES_FILE" in env:  # the runner records images with --record-images
+        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTRTPS_DEFAULT_PROFILES_FILE"]
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
     import rclpy
