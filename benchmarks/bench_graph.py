@@ -107,6 +107,7 @@ def main() -> None:
     ap.add_argument("--real-time-factor", type=float, default=stack.DEFAULT_RTF)
     ap.add_argument("--runs", type=int, default=1)
     ap.add_argument("--record", action="store_true", help="record the flight as uav-landing-stack does (the bag is discarded)")
+    ap.add_argument("--free-run", action="store_true", help="sim_plant free-running, not on the controller's ticks")
     args = ap.parse_args()
     scenario_path = Path(args.scenario)
     scenario = load_scenario(scenario_path)
@@ -122,13 +123,15 @@ def main() -> None:
         with tempfile.TemporaryDirectory(prefix="bench_graph_") as tmp:
             work = Path(tmp)
             params_file = work / "params.yaml"
-            stack.write_params(stack.build_params(scenario_path, scenario, (), args.real_time_factor), params_file)
+            stack.write_params(stack.build_params(scenario_path, scenario, (), args.real_time_factor,
+                                                                  not args.free_run), params_file)
             model_params = load_model_params(params_file)
             bag = work / "bag" if args.record else None
             metrics, info, _ = stack.run_stack(scenario, model_params, params_file, work, 300.0, bag,
                                                stack.recorded_topics())
         a = analyse(logs[-1], model_params.dt)
-        print(f"=== run {run + 1}/{args.runs}: {scenario.name}, real-time factor {args.real_time_factor:g}")
+        print(f"=== run {run + 1}/{args.runs}: {scenario.name}, real-time factor {args.real_time_factor:g}"
+              + (", free run" if args.free_run else ", lockstep on the controller's ticks"))
         print(summary(metrics))
         print(f"sim speed     {a['speed']:.2f} x real time while flying (asked {args.real_time_factor:g})")
         cpu = info.get("cpu_s", {})

@@ -238,3 +238,27 @@ def test_non_finite_cmd_vel_is_dropped_and_land_descends_to_contact(make_rig, tm
     out = json.loads(rig.got["outcome"][0].data)
     assert out["kind"] == "landed", out  # 0.3 m/s onto the level platform
     assert rig.sim.motors_cut  # cut at contact (queued: the plant no longer steps)
+
+
+def test_lockstep_on_the_controllers_ticks_flies_its_newest_command(make_rig):
+    """With lockstep_tick_topic the plant waits at each period's start for the controller's tick
+    (its status) and flies the newest cmd_vel: a driver's resend of the old command that arrives
+    first does not pass for the new one."""
+    rig = make_rig(lockstep=True, hold_until_command=False, lockstep_tick_topic="/uav_landing/status",
+                   real_time_factor=0.0)
+    status = rig.probe.create_publisher(String, "/uav_landing/status", COMMAND_QOS)
+    assert rig.connected() and rig.spin_until(lambda: status.get_subscription_count() > 0)
+    plant, dt = rig.sim.plant, rig.sim.plant.model_params.dt
+    theta_max = rig.sim.limits.euler_angle_max
+    rig.spin_until(lambda: False, 0.2)
+    assert plant.t == 0.0  # no tick, no time
+    for k, (old, new) in enumerate([(0.0, 0.3), (0.3, 0.5), (0.5, -0.2)], start=1):
+        rig.cmd(x=old)  # the resend of the previous period's command
+        rig.cmd(x=new)  # this period's
+        rig.spin_until(lambda: False, 0.05)
+        assert plant.t == pytest.approx((k - 1) * dt)  # commands alone do not move it
+        status.publish(String(data="APPROACH"))
+        assert rig.spin_until(lambda: plant.t > (k - 0.5) * dt)
+        rig.spin_until(lambda: False, 0.1)
+        assert plant.t == pytest.approx(k * dt)  # one period per tick
+        assert plant.u_applied[2] == pytest.approx(new * theta_max)

@@ -8,7 +8,8 @@ the parameter file the flight's nodes were started with (the bag's ``custom_data
 topics in recorded order: ``/clock``, ``/ardrone/imu``, ``altitude``, ``velocity``,
 ``/uav_landing/command_applied`` and the marker poses. Each message is handed over and taken
 before the next one goes out, so the replay does not depend on CPU speed. The controller's
-``~/start`` is called at the recorded start of the manoeuvre (the first APPROACH status).
+``~/start`` is called at the recorded start of the manoeuvre (the first APPROACH status),
+without the controller's own settling check (the operator's decision is in the bag).
 
 Open loop: the recorded commands are what flew. The report compares
 
@@ -156,8 +157,11 @@ def replay(bag: Path, controller: bool = True, reader: Any = None) -> tuple[Flig
             nodes += [quad, plat]
             ctrl = None
             if controller:
+                # started where the flight started: the operator's decision is in the bag, and a
+                # replayed UKF 2 that began at a later marker pose may not look settled yet
                 ctrl = NmpcControllerNode(context=context, parameter_overrides=[
-                    *sim, Parameter("mpc.solver.jit", value=False)])
+                    *sim, Parameter("mpc.solver.jit", value=False),
+                    Parameter("start_max_input_std", value=[1e3, 1e3])])
                 nodes.append(ctrl)
             player = rclpy.create_node("uav_landing_replay", context=context)
             nodes.append(player)

@@ -5,7 +5,9 @@
 
 Every node runs as its own process, started by the executable ``ros2 run`` would start
 (``<prefix>/lib/uav_landing/<exe>``) with ``--ros-args --params-file <generated YAML>`` and
-``use_sim_time:=true`` (sim_plant owns time and runs free at ``--real-time-factor``). The generated
+``use_sim_time:=true`` (sim_plant owns time: by default it waits at each control period for the
+controller's tick and runs the period at ``--real-time-factor``; ``--free-run`` lets it run at
+that factor regardless, as hardware would). The generated
 file merges config/ardrone_pioneer.yaml, config/estimators.yaml and the ``--params`` files, puts
 the scenario's platform into ``/**: model.platform`` and the scenario into ``sim_plant:
 scenario``. ``--write-params FILE`` only writes that file and exits (so the same nodes can be
@@ -53,11 +55,13 @@ PROG = "uav-landing-stack"
 NODES = ("driver_bridge", "marker_detector", "quad_estimator", "platform_estimator", "nmpc_controller")
 PLANT = "sim_plant"
 DDS_PROFILE = config_dir() / "dds" / "fastdds_large_shm.xml"
-# The graph is six Python processes. On 2 cores at 1.0 the estimators and the controller fall
-# behind the sim during the manoeuvre (the estimates lag, the drone crashes at 3 m/s); at 0.5
-# one paper flight in three still did; at 0.25 they land. benchmarks/bench_graph.py measures
-# the sim speed, each node's CPU and the image-to-command latency at any factor.
-DEFAULT_RTF = 0.25
+# The graph is six Python processes. Free-running on 2 cores at 1.0, the estimators and the
+# controller fell behind the sim during the manoeuvre (the estimates lag, the drone crashed at
+# 3 m/s); at 0.25 they kept up. By default the sim waits at each control period for the
+# controller's tick (sim_plant lockstep_tick_topic), so it never runs ahead of the nodes, and
+# runs each period at 0.5 of real time, so that the sensors reach the estimators at a pace they
+# keep. benchmarks/bench_graph.py measures the sim speed, each node's CPU and the latencies.
+DEFAULT_RTF = 0.5
 
 
 class _Parser(argparse.ArgumentParser):
@@ -76,6 +80,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="write the generated parameter file and exit without running")
     p.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF, metavar="F",
                    help=f"sim time per wall time (default {DEFAULT_RTF}: every node keeps up on 2 cores)")
+    p.add_argument("--free-run", action="store_true",
+                   help="sim_plant runs at --real-time-factor whatever the nodes do, as hardware would "
+                        "(default: it waits at each control period for the controller's tick)")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="where the bag and the report go (default runs/<YYYYmmdd-HHMMSS>-<scenario>)")
     p.add_argument("--no-record", action="store_true", help="record no bag (the report is still written)")
@@ -127,7 +134,7 @@ def _platform_dict(platform: Any) -> dict[str, Any]:
 
 
 def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
-                 real_time_factor: float = DEFAULT_RTF) -> dict[str, Any]:
+                 real_time_factor: float = DEFAULT_RTF, lockstep: bool = True) -> dict[str, Any]:
     """The merged ROS 2 parameter document every node of the stack is started with."""
     doc: dict[str, Any] = {}
     for path in [config_dir() / "ardrone_pioneer.yaml", config_dir() / "estimators.yaml", *extra]:
@@ -148,7 +155,8 @@ def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
     alt.setdefault("ground_slope_deg", float(scenario.ground.slope_deg))
     alt.setdefault("ground_slope_heading_deg", float(scenario.ground.slope_heading_deg))
     plant = doc.setdefault(PLANT, {"ros__parameters": {}})["ros__parameters"]
-    plant.update({"scenario": str(Path(scenario_path).resolve()), "lockstep": False,
+    plant.update({"scenario": str(Path(scenario_path).resolve()), "lockstep": bool(lockstep),
+                  "lockstep_tick_topic": "/uav_landing/status" if lockstep else "",
                   "real_time_factor": float(real_time_factor)})
     return doc
 
@@ -300,7 +308,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
     procs = Processes(env, work, params_file)
     failure: str | None = None
     info: dict[str, Any] = {"domain_id": int(domain), "log_dir": str(work)}
-    t0 = time.monotonic()
+    t0, cpu0 = time.monotonic(), time.process_time()
     deadline = t0 + timeout
     context = rclpy.Context()
     rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -413,7 +421,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             if tail:
                 info.setdefault("log_tails", {})[name] = tail
     metrics = flight_metrics(rec, model_params, scenario.name, failure)
-    info["runner_cpu_s"] = round(time.process_time(), 2)
+    info["runner_cpu_s"] = round(time.process_time() - cpu0, 2)
     metrics["run"] = info
     return metrics, info, rec
 
@@ -434,7 +442,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error("--real-time-factor must be in (0, 10]")
     try:
         scenario = load_scenario(args.scenario)
-        doc = build_params(args.scenario, scenario, args.params or [], args.real_time_factor)
+        doc = build_params(args.scenario, scenario, args.params or [], args.real_time_factor,
+                           not args.free_run)
     except (ScenarioError, ParameterError) as exc:
         return _error(str(exc))
     with tempfile.TemporaryDirectory(prefix="uav_landing_stack_") as tmp:

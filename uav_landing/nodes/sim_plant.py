@@ -13,8 +13,14 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   t_k = k dt (``/clock`` and the sensors of t_k are out) and waits. The first ``/ardrone/cmd_vel``
   received while it waits (the newest, if several arrive before the next tick) is the command of
   period k: it is sent with t_issue = t_k and the plant advances to t_(k+1), then waits again.
-  ``real_time_factor`` is ignored. Once the node flies on its own (motors cut, or landing) no
-  command can change the plant, so it runs freely, paced as in free run.
+  ``real_time_factor`` is ignored. With ``lockstep_tick_topic`` (e.g. ``/uav_landing/status``,
+  which nmpc_controller publishes once per tick, after that tick's command) the plant instead
+  waits at t_k for a message on that topic, then flies the newest cmd_vel received (a driver's
+  periodic resend of the previous command cannot pass for the new one) and advances through
+  the period at ``real_time_factor`` (0: at once), so the estimators see their sensors at the
+  pace they would in free run but the sim never runs ahead of the controller. Once the node
+  flies on its own (motors cut, or landing) no command can change the plant, so it runs freely,
+  paced as in free run.
 - Hold (``hold_until_command``, default on): until the first ``/ardrone/cmd_vel`` that is not
   hover, the drone is held on station at the scenario's start relative to the moving platform
   (:meth:`Plant.hold_step`), as an operator would hold it before starting the landing, and time
@@ -106,6 +112,12 @@ class SimPlant(Node):
         self.declare_parameter("lockstep", False, ParameterDescriptor(
             description="advance one control period per /ardrone/cmd_vel received (results do not "
                         "depend on CPU speed); the hold before the start runs freely", **ro))
+        self.declare_parameter("lockstep_tick_topic", "", ParameterDescriptor(
+            description="lockstep on the controller's ticks: at each period's start wait for a "
+                        "std_msgs/String on this topic (nmpc_controller's /uav_landing/status goes out "
+                        "once per tick, after its command), then fly the newest cmd_vel, advancing "
+                        "at real_time_factor within the period (0: at once). Empty: one period per "
+                        "cmd_vel received", **ro))
         self.declare_parameter("hold_until_command", True, ParameterDescriptor(
             description="hold the drone on station at the scenario's start (moving with the "
                         "platform) until the first cmd_vel that is not hover", **ro))
@@ -149,6 +161,10 @@ class SimPlant(Node):
         self.motors_cut = False
         self.landing = False
         self._pending: tuple[float, float, float, float] | None = None  # lockstep: command for the waiting period
+        self.tick_topic = str(g("lockstep_tick_topic"))
+        # lockstep on ticks: at a period's start, its tick not yet seen (so from the start, unless held)
+        self._waiting_tick = self.lockstep and bool(self.tick_topic) and not self.holding
+        self._ticked = False
         self._budget = 0.0
         self._last_wall: float | None = None
         self.n_commands = 0
@@ -163,6 +179,8 @@ class SimPlant(Node):
         self.outcome_pub = pub(String, "/sim/outcome", COMMAND_QOS)
         self.create_subscription(Twist, "/ardrone/cmd_vel", self._on_cmd_vel, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/reset", self._on_reset, COMMAND_QOS)
+        if self.lockstep and self.tick_topic:
+            self.create_subscription(String, self.tick_topic, self._on_tick_message, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/land", self._on_land, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/takeoff",
                                  lambda _m: self.get_logger().info("takeoff ignored: the scenario starts airborne"), COMMAND_QOS)
@@ -178,16 +196,23 @@ class SimPlant(Node):
         if self.motors_cut or self.landing or self.outcome is not None:
             return
         u_q = cmd_vel_to_command(fields[0:3], fields[3:6], self.limits)
+        released = False
         if self.holding:
             if not any(u_q):
                 return  # hover: still held on station
-            self.holding = False
+            self.holding, released = False, True
             self.get_logger().info(f"released at t = {self.plant.t:.3f} s: the scenario starts")
         self.n_commands += 1
-        if self.lockstep:
+        if self.lockstep and self.tick_topic and released:
+            self.plant.send(np.array(u_q), self.plant.t_scenario)  # flies from the release on
+        elif self.lockstep:
             self._pending = u_q
         else:
             self.plant.send(np.array(u_q), self.plant.t_scenario)
+
+    def _on_tick_message(self, _msg: String) -> None:
+        if self._waiting_tick:
+            self._ticked = True
 
     def _on_reset(self, _msg: Empty) -> None:
         if not self.motors_cut and self.outcome is None:
@@ -208,11 +233,30 @@ class SimPlant(Node):
         elapsed = 0.0 if self._last_wall is None else now - self._last_wall
         self._last_wall = now
         if self.lockstep and not (self.motors_cut or self.landing or self.holding):
+            to_boundary = self.n_period - self.plant.i % self.n_period
+            if self.tick_topic:
+                # Wait at each period's start for the controller's tick (its status message),
+                # then fly the newest cmd_vel: the bridge's periodic resends of the previous
+                # command may arrive first, the controller's own command always before its status.
+                if self.plant.i % self.n_period == 0 and self._waiting_tick:
+                    if not self._ticked:
+                        self._budget, self._last_wall = 0.0, now
+                        return 0
+                    if self._pending is not None:
+                        self.plant.send(np.array(self._pending), self.plant.t_scenario)
+                        self._pending = None
+                    self._waiting_tick = self._ticked = False
+                if self.rtf <= 0.0:
+                    return to_boundary
+                self._budget = min(self._budget + self.rtf * elapsed, MAX_CATCH_UP_S)
+                n = min(int(self._budget / self.plant.h + 1e-9), to_boundary)
+                self._budget -= n * self.plant.h
+                return n
             if self._pending is None:
                 return 0
             self.plant.send(np.array(self._pending), self.plant.t_scenario)
             self._pending = None
-            return self.n_period - self.plant.i % self.n_period  # to the next period's start
+            return to_boundary  # to the next period's start
         if self.rtf <= 0.0:
             return self.n_period
         self._budget = min(self._budget + self.rtf * elapsed, MAX_CATCH_UP_S)
@@ -258,6 +302,8 @@ class SimPlant(Node):
     def _publish_step(self) -> None:
         plant, t = self.plant, self.plant.t
         stamp = _stamp(t)
+        if self.tick_topic and plant.i % self.n_period == 0 and plant.i > plant.i0:
+            self._waiting_tick, self._ticked = True, False  # before its /clock: the tick comes after
         if plant.i % self.n_clock == 0:
             self.clock_pub.publish(Clock(clock=stamp))
         for r in self.sensors.read_plant(plant):
