@@ -78,6 +78,7 @@ def test_bad_input_exits_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("nmpc_controller:\n  ros__parameters:\n    mpc:\n      horizon:\n        K_max: -3\n")
     assert main(["--scenario", str(PAPER), "--params", str(bad), "--write-params", str(tmp_path / "x.yaml")]) == 2
+    assert main(["--scenario", str(PAPER), "--record-topics", "/no/such/topic", "--out", str(tmp_path / "r")]) == 2
 
 
 @pytest.mark.slow

@@ -88,6 +88,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-record", action="store_true", help="record no bag (the report is still written)")
     p.add_argument("--record-images", action="store_true",
                    help="record the camera image too (20 MB per second of flight)")
+    p.add_argument("--record-topics", nargs="+", metavar="TOPIC",
+                   help="record only these topics (names of the graph's, e.g. /ardrone/imu /sim/outcome); "
+                        "the summary and the report still see every topic they read")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage (default mcap)")
     p.add_argument("--timeout", type=float, default=420.0, metavar="S",
                    help="wall-clock limit of the whole run (default 420 s: the first run compiles the "
@@ -254,8 +257,8 @@ def recorded_topics(images: bool = False) -> dict[str, str]:
     return {t: m for t, m in GRAPH_TOPICS.items() if images or t != "/ardrone/front/image_raw"}
 
 
-def _subscribe_log(node, log: FlightLog) -> None:
-    """Feed ``log`` from the graph's topics, each with the QoS its publisher offers."""
+def _subscribe_log(node, log: FlightLog, skip: set[str] = frozenset()) -> None:
+    """Feed ``log`` from the graph's topics (but ``skip``), each with the QoS its publisher offers."""
     import importlib
 
     from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
@@ -263,6 +266,8 @@ def _subscribe_log(node, log: FlightLog) -> None:
     sensor = {"/sim/quad_state", "/sim/platform_state", "/uav_landing/quad_state", "/uav_landing/platform_state",
               "/uav_landing/marker_pose"}
     for topic, type_name in TOPICS.items():
+        if topic in skip:
+            continue
         pkg, _, name = type_name.split("/")
         kind = getattr(importlib.import_module(f"{pkg}.msg"), name)
         node.create_subscription(kind, topic, lambda m, t=topic: log.feed(t, m),
@@ -334,6 +339,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
                 rec.feed(topic, deserialize(msgtype, data))
 
         recorder = Recorder(node, writer, topics, on_message=feed)
+        _subscribe_log(node, rec, skip=set(topics))  # what the summary reads but the bag does not hold
 
     def spin_until(cond, what: str, until: float) -> None:
         while not cond():
@@ -459,6 +465,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             write_params(doc, args.write_params)
             print(f"wrote {args.write_params}")
             return 0
+        topics = recorded_topics(args.record_images)
+        if args.record_topics:
+            from uav_landing.bag.topics import KNOWN_TOPICS
+
+            unknown = sorted(set(args.record_topics) - set(KNOWN_TOPICS))
+            if unknown:
+                return _error(f"--record-topics: not a topic of the graph: {', '.join(unknown)} "
+                              f"(known: {', '.join(KNOWN_TOPICS)})")
+            topics = {t: KNOWN_TOPICS[t] for t in args.record_topics}
         out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario.name}"
         bag = None if args.no_record else out / "bag"
         try:
@@ -466,7 +481,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if bag is not None and bag.exists():
                 return _error(f"{bag} exists already: choose another --out")
             metrics, info, log = run_stack(scenario, model_params, params_file, work, args.timeout, bag,
-                                           recorded_topics(args.record_images), args.storage)
+                                           topics, args.storage)
         except (FileNotFoundError, OSError) as exc:
             return _error(str(exc))
         from uav_landing.report import write_report
