@@ -386,7 +386,7 @@ def test_recorder_process_closes_the_bag_on_sigint(tmp_path):
                             env=env, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()  # the first log line: recording has started
-        assert "recording 27 topics" in line, line
+        assert f"recording {len(GRAPH_TOPICS)} topics" in line, line
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=10) == 0
     finally:

@@ -168,3 +168,27 @@ def test_motors_off_by_land_and_live_timeout_change(rig):
     rig.status("COMPLETE")
     assert rig.spin_until(lambda: rig.lands)
     assert not rig.resets
+
+
+def test_each_status_is_relayed_as_its_ticks_time_after_the_ticks_cmd_vel(rig):
+    """What a lockstep simulator waits for: after the controller's status, the stamp of the
+    command of that tick, and only once that command has gone out as cmd_vel."""
+    from builtin_interfaces.msg import Time
+
+    got = []
+    rig.probe.create_subscription(Time, "/uav_landing/bridge_tick",
+                                  lambda m: got.append((m, len(rig.cmd_vel), last_cmd(rig))), COMMAND_QOS)
+    assert rig.ready() and rig.spin_until(lambda: rig.bridge.tick_pub.get_subscription_count() > 0)
+    rig.status("IDLE")
+    rig.spin_for(0.1)
+    assert got == []  # no command yet: no tick time to relay
+    for theta in (0.1, -0.2):
+        msg = TwistStamped()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 7, int(theta * 1e9) % 1_000_000_000
+        msg.twist.angular.y = theta
+        rig.command_pub.publish(msg)
+        rig.status("APPROACH")
+        assert rig.spin_until(lambda: len(got) > 0 and got[-1][0].nanosec == msg.header.stamp.nanosec)
+        stamp, _, cmd = got[-1]
+        assert stamp.sec == 7
+        assert cmd.linear.x == pytest.approx(theta / rig.bridge.params.limits.euler_angle_max)

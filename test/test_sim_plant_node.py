@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time as TimeMsg
 import rclpy
 import yaml
 from geometry_msgs.msg import Twist
@@ -240,14 +241,19 @@ def test_non_finite_cmd_vel_is_dropped_and_land_descends_to_contact(make_rig, tm
     assert rig.sim.motors_cut  # cut at contact (queued: the plant no longer steps)
 
 
+def _tick_msg(t):
+    return TimeMsg(sec=int(t), nanosec=round((t - int(t)) * 1e9))
+
+
 def test_lockstep_on_the_controllers_ticks_flies_its_newest_command(make_rig):
     """With lockstep_tick_topic the plant waits at each period's start for the controller's tick
-    (its status) and flies the newest cmd_vel: a driver's resend of the old command that arrives
-    first does not pass for the new one."""
-    rig = make_rig(lockstep=True, hold_until_command=False, lockstep_tick_topic="/uav_landing/status",
+    of that period (builtin_interfaces/Time, as driver_bridge sends it) and flies the newest
+    cmd_vel: a driver's resend of the old command that arrives first does not pass for the new
+    one, and a tick of an earlier period (a controller whose clock lags) does not release it."""
+    rig = make_rig(lockstep=True, hold_until_command=False, lockstep_tick_topic="/uav_landing/bridge_tick",
                    real_time_factor=0.0)
-    status = rig.probe.create_publisher(String, "/uav_landing/status", COMMAND_QOS)
-    assert rig.connected() and rig.spin_until(lambda: status.get_subscription_count() > 0)
+    tick = rig.probe.create_publisher(TimeMsg, "/uav_landing/bridge_tick", COMMAND_QOS)
+    assert rig.connected() and rig.spin_until(lambda: tick.get_subscription_count() > 0)
     plant, dt = rig.sim.plant, rig.sim.plant.model_params.dt
     theta_max = rig.sim.limits.euler_angle_max
     rig.spin_until(lambda: False, 0.2)
@@ -257,8 +263,33 @@ def test_lockstep_on_the_controllers_ticks_flies_its_newest_command(make_rig):
         rig.cmd(x=new)  # this period's
         rig.spin_until(lambda: False, 0.05)
         assert plant.t == pytest.approx((k - 1) * dt)  # commands alone do not move it
-        status.publish(String(data="APPROACH"))
+        if k > 1:
+            tick.publish(_tick_msg((k - 2) * dt))  # the previous period's tick, late
+            rig.spin_until(lambda: False, 0.1)
+            assert plant.t == pytest.approx((k - 1) * dt)
+        tick.publish(_tick_msg((k - 1) * dt))
         assert rig.spin_until(lambda: plant.t > (k - 0.5) * dt)
         rig.spin_until(lambda: False, 0.1)
         assert plant.t == pytest.approx(k * dt)  # one period per tick
         assert plant.u_applied[2] == pytest.approx(new * theta_max)
+
+
+def test_lockstep_hold_releases_at_the_tick_that_issued_the_first_command(make_rig):
+    """Once ticks flow, the hold waits at each period's start too: the first command starts the
+    scenario exactly at its period's start, however far the sim would otherwise have run on."""
+    rig = make_rig(lockstep=True, hold_until_command=True, lockstep_tick_topic="/uav_landing/bridge_tick",
+                   real_time_factor=0.0)
+    tick = rig.probe.create_publisher(TimeMsg, "/uav_landing/bridge_tick", COMMAND_QOS)
+    assert rig.connected() and rig.spin_until(lambda: tick.get_subscription_count() > 0)
+    plant, n = rig.sim.plant, rig.sim.n_period
+    tick.publish(_tick_msg(0.0))  # the controller is up: from the next period's start on, the hold waits
+    assert rig.spin_until(lambda: rig.sim._waiting_tick and plant.i % n == 0 and plant.i > 0)
+    i_wait = plant.i
+    rig.spin_until(lambda: False, 0.2)
+    assert plant.i == i_wait and rig.sim.holding  # waiting, not running on
+    rig.cmd(x=0.3)  # the first real command, sent at the tick of t = i_wait h
+    assert rig.spin_until(lambda: not rig.sim.holding)
+    assert plant.i0 == i_wait and plant.t_scenario == 0.0
+    tick.publish(_tick_msg(plant.t))
+    assert rig.spin_until(lambda: plant.i >= i_wait + n)
+    assert plant.u_applied[2] == pytest.approx(0.3 * rig.sim.limits.euler_angle_max)

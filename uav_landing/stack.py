@@ -58,7 +58,8 @@ DDS_PROFILE = config_dir() / "dds" / "fastdds_large_shm.xml"
 # The graph is six Python processes. Free-running on 2 cores at 1.0, the estimators and the
 # controller fell behind the sim during the manoeuvre (the estimates lag, the drone crashed at
 # 3 m/s); at 0.25 they kept up. By default the sim waits at each control period for the
-# controller's tick (sim_plant lockstep_tick_topic), so it never runs ahead of the nodes, and
+# controller's tick as the bridge relays it (sim_plant lockstep_tick_topic
+# /uav_landing/bridge_tick, after the tick's cmd_vel), so it never runs ahead of the nodes, and
 # runs each period at 0.5 of real time, so that the sensors reach the estimators at a pace they
 # keep. benchmarks/bench_graph.py measures the sim speed, each node's CPU and the latencies.
 DEFAULT_RTF = 0.5
@@ -159,7 +160,7 @@ def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
     alt.setdefault("ground_slope_heading_deg", float(scenario.ground.slope_heading_deg))
     plant = doc.setdefault(PLANT, {"ros__parameters": {}})["ros__parameters"]
     plant.update({"scenario": str(Path(scenario_path).resolve()), "lockstep": bool(lockstep),
-                  "lockstep_tick_topic": "/uav_landing/status" if lockstep else "",
+                  "lockstep_tick_topic": "/uav_landing/bridge_tick" if lockstep else "",
                   "real_time_factor": float(real_time_factor)})
     return doc
 

@@ -5,6 +5,13 @@ Each fresh command is forwarded on arrival; a fixed-rate timer resends the newes
 drone wants a command every 50 ms or less), or hover when the watchdog (on the node's clock, so
 ``use_sim_time`` holds) has seen nothing valid within command_timeout_s. COMPLETE cuts the motors
 once; ABORT hovers, then lands. Either latches hover until a new manoeuvre (APPROACH or LANDING).
+
+``/uav_landing/bridge_tick`` (builtin_interfaces/Time: the tick's time, the stamp of its
+command) goes out after each controller status, so after the command of that tick has gone out
+as cmd_vel (the controller publishes its command before its status). A lockstep simulator waits
+for the tick of the period it is at (sim_plant ``lockstep_tick_topic``). Waiting for any status
+instead raced the bridge's hop, and a controller whose clock lagged (its executor behind on a
+loaded machine) released the plant with the ticks of earlier periods: it ran up to 0.9 s ahead.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ import math
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
+from builtin_interfaces.msg import Time
 from std_msgs.msg import Empty, String
 
 from uav_landing.drivers.ardrone import Watchdog, clamped_components, cmd_vel_to_command, command_to_cmd_vel
@@ -48,6 +56,8 @@ class DriverBridge(Node):
         self.land_pub = self.create_publisher(Empty, "/ardrone/land", COMMAND_QOS)
         self.reset_pub = self.create_publisher(Empty, "/ardrone/reset", COMMAND_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        self.tick_pub = self.create_publisher(Time, "/uav_landing/bridge_tick", COMMAND_QOS)
+        self._tick_stamp: Time | None = None  # the newest command's stamp: its tick's time
         self.create_subscription(TwistStamped, "/uav_landing/command", self._on_command, COMMAND_QOS)
         self.create_subscription(String, "/uav_landing/status", self._on_status, COMMAND_QOS)
         self.create_timer(1.0 / p.rate_hz, self._send)
@@ -67,6 +77,7 @@ class DriverBridge(Node):
             self.warner.warn("non-finite", f"dropped a command with non-finite fields {u_q}")
             return
         self._u_q = u_q
+        self._tick_stamp = msg.header.stamp
         self.watchdog.feed()
         if self.latched is None:
             # At once, not at the next resend tick: up to 1/rate_hz of delay on every command
@@ -86,6 +97,8 @@ class DriverBridge(Node):
             else:
                 self.reset_pub.publish(Empty())
             self.get_logger().info(f"{status}: hover, then {'land' if status == 'ABORT' else self.params.motors_off}")
+        if self._tick_stamp is not None:
+            self.tick_pub.publish(self._tick_stamp)
 
     def _send(self) -> None:
         hover = self.latched is not None or self.watchdog.expired()

@@ -13,9 +13,10 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   t_k = k dt (``/clock`` and the sensors of t_k are out) and waits. The first ``/ardrone/cmd_vel``
   received while it waits (the newest, if several arrive before the next tick) is the command of
   period k: it is sent with t_issue = t_k and the plant advances to t_(k+1), then waits again.
-  ``real_time_factor`` is ignored. With ``lockstep_tick_topic`` (e.g. ``/uav_landing/status``,
-  which nmpc_controller publishes once per tick, after that tick's command) the plant instead
-  waits at t_k for a message on that topic, then flies the newest cmd_vel received (a driver's
+  ``real_time_factor`` is ignored. With ``lockstep_tick_topic`` (``/uav_landing/bridge_tick``,
+  builtin_interfaces/Time, which driver_bridge sends once per controller tick, after that tick's
+  cmd_vel) the plant instead waits at t_k for the tick of t_k (a tick of an earlier period, from
+  a controller whose clock lags, does not count), then flies the newest cmd_vel received (a driver's
   periodic resend of the previous command cannot pass for the new one) and advances through
   the period at ``real_time_factor`` (0: at once), so the estimators see their sensors at the
   pace they would in free run but the sim never runs ahead of the controller. Once the node
@@ -23,10 +24,15 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   paced as in free run.
 - Hold (``hold_until_command``, default on): until the first ``/ardrone/cmd_vel`` that is not
   hover, the drone is held on station at the scenario's start relative to the moving platform
-  (:meth:`Plant.hold_step`), as an operator would hold it before starting the landing, and time
-  runs freely (paced as in free run, also in lockstep: nothing commands the plant yet). The
-  scenario's clock (robot trajectory, timeout, outcome times) starts at that command, so a
-  graph that takes seconds to come up flies the scenario as written.
+  (:meth:`Plant.hold_step`), as an operator would hold it before starting the landing. Time runs
+  freely (paced as in free run) until the first tick on ``lockstep_tick_topic``; from then on
+  the hold waits at each period's start for the tick too (the controller ticks in IDLE as well),
+  so the first command releases the drone exactly at the tick that issued it. Released from a
+  free-running hold, a sim that lagged behind its real-time factor (a slow machine) started the
+  scenario a quarter of a second after the controller and the quad estimator had started flying
+  it, and the drone hit the platform at 3 m/s. Without a tick for ``HOLD_TICK_TIMEOUT_S`` the
+  hold runs freely again. The scenario's clock (robot trajectory, timeout, outcome times)
+  starts at the release, so a graph that takes seconds to come up flies the scenario as written.
 
 Commands: ``/ardrone/cmd_vel`` through :func:`cmd_vel_to_command` with ``limits.*`` (all-zero =
 hover = zero u_q; a non-finite field drops the message); ``/ardrone/reset`` cuts the motors (the
@@ -49,6 +55,7 @@ import math
 import time
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
@@ -74,6 +81,7 @@ from uav_landing.sim.sensors import AltitudeReading, ImuReading, SimulatedSensor
 NAME = "sim_plant"
 TICK_S = 0.005
 MAX_CATCH_UP_S = 0.1
+HOLD_TICK_TIMEOUT_S = 1.0  # wall time: a hold waiting this long for a tick runs freely again
 LAND_ZDOT = -0.3
 BASE, CAM, WORLD, ROBOT = "ardrone_base_link", "ardrone_base_frontcam", "odom", "pioneer/base_link"
 
@@ -114,8 +122,8 @@ class SimPlant(Node):
                         "depend on CPU speed); the hold before the start runs freely", **ro))
         self.declare_parameter("lockstep_tick_topic", "", ParameterDescriptor(
             description="lockstep on the controller's ticks: at each period's start wait for a "
-                        "std_msgs/String on this topic (nmpc_controller's /uav_landing/status goes out "
-                        "once per tick, after its command), then fly the newest cmd_vel, advancing "
+                        "builtin_interfaces/Time of that period's start on this topic (driver_bridge's "
+                        "/uav_landing/bridge_tick goes out once per controller tick, after its cmd_vel), then fly the newest cmd_vel, advancing "
                         "at real_time_factor within the period (0: at once). Empty: one period per "
                         "cmd_vel received", **ro))
         self.declare_parameter("hold_until_command", True, ParameterDescriptor(
@@ -165,6 +173,8 @@ class SimPlant(Node):
         # lockstep on ticks: at a period's start, its tick not yet seen (so from the start, unless held)
         self._waiting_tick = self.lockstep and bool(self.tick_topic) and not self.holding
         self._ticked = False
+        self._ticks_seen = False  # the hold is lockstepped once the ticks flow
+        self._waiting_since: float | None = None
         self._budget = 0.0
         self._last_wall: float | None = None
         self.n_commands = 0
@@ -180,7 +190,7 @@ class SimPlant(Node):
         self.create_subscription(Twist, "/ardrone/cmd_vel", self._on_cmd_vel, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/reset", self._on_reset, COMMAND_QOS)
         if self.lockstep and self.tick_topic:
-            self.create_subscription(String, self.tick_topic, self._on_tick_message, COMMAND_QOS)
+            self.create_subscription(TimeMsg, self.tick_topic, self._on_tick_message, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/land", self._on_land, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/takeoff",
                                  lambda _m: self.get_logger().info("takeoff ignored: the scenario starts airborne"), COMMAND_QOS)
@@ -210,8 +220,9 @@ class SimPlant(Node):
         else:
             self.plant.send(np.array(u_q), self.plant.t_scenario)
 
-    def _on_tick_message(self, _msg: String) -> None:
-        if self._waiting_tick:
+    def _on_tick_message(self, msg: TimeMsg) -> None:
+        self._ticks_seen = True
+        if self._waiting_tick and msg.sec + msg.nanosec * 1e-9 >= self.plant.t - 0.5 * self.plant.h:
             self._ticked = True
 
     def _on_reset(self, _msg: Empty) -> None:
@@ -232,16 +243,23 @@ class SimPlant(Node):
         now = time.monotonic()
         elapsed = 0.0 if self._last_wall is None else now - self._last_wall
         self._last_wall = now
-        if self.lockstep and not (self.motors_cut or self.landing or self.holding):
+        held_in_step = self.holding and self._ticks_seen and bool(self.tick_topic)
+        if self.lockstep and not (self.motors_cut or self.landing) and (held_in_step or not self.holding):
             to_boundary = self.n_period - self.plant.i % self.n_period
             if self.tick_topic:
-                # Wait at each period's start for the controller's tick (its status message),
+                # Wait at each period's start for the controller's tick (as the bridge relays it),
                 # then fly the newest cmd_vel: the bridge's periodic resends of the previous
-                # command may arrive first, the controller's own command always before its status.
+                # command may arrive first, the tick's own command always before the relay.
                 if self.plant.i % self.n_period == 0 and self._waiting_tick:
                     if not self._ticked:
+                        self._waiting_since = self._waiting_since or now
+                        if self.holding and now - self._waiting_since > HOLD_TICK_TIMEOUT_S:
+                            self._ticks_seen = self._waiting_tick = False  # the controller is gone
+                            self._waiting_since = None
+                            return 0
                         self._budget, self._last_wall = 0.0, now
                         return 0
+                    self._waiting_since = None
                     if self._pending is not None:
                         self.plant.send(np.array(self._pending), self.plant.t_scenario)
                         self._pending = None
@@ -302,7 +320,8 @@ class SimPlant(Node):
     def _publish_step(self) -> None:
         plant, t = self.plant, self.plant.t
         stamp = _stamp(t)
-        if self.tick_topic and plant.i % self.n_period == 0 and plant.i > plant.i0:
+        if self.tick_topic and plant.i % self.n_period == 0 and (
+                plant.i > plant.i0 or (self.holding and self._ticks_seen)):
             self._waiting_tick, self._ticked = True, False  # before its /clock: the tick comes after
         if plant.i % self.n_clock == 0:
             self.clock_pub.publish(Clock(clock=stamp))
