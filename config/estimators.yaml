@@ -77,6 +77,13 @@ platform_estimator:
       # Start: from a first detection (robot_pose_from_marker) the pose is good to a few cm and
       # degrees; v and omega are unknown: the robot's range, 0.5 m/s and 0.3 rad/s.
       initial_std: [0.3, 0.3, 0.3, 0.1, 0.1, 0.3, 0.5, 0.3]
+      # Over the platform the altimeter measures the drone's height above the landing surface
+      # itself (25 Hz, 2 cm in sim.yaml's sensors), in the last few tenths of a second, after
+      # the marker has left the image: it is what motors-off hinges on. 3 sigma keeps out the
+      # ground, 0.3 m or more lower; 5 cm from the edges keeps out a sonar cone half on it.
+      altitude_std_m: 0.025
+      altitude_gate_sigma: 3.0
+      altitude_edge_margin_m: 0.05
 
 sim_plant:
   ros__parameters:

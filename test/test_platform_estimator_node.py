@@ -16,6 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Range
 
 from test_platform_ukf import marker, quad_pose
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
@@ -87,6 +88,7 @@ class Rig(ProbeRig):
         self.quad_pub = p.create_publisher(Odometry, "/uav_landing/quad_state", SENSOR_QOS)
         self.cov_pub = p.create_publisher(PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov", SENSOR_QOS)
         self.pose_pub = p.create_publisher(PoseStamped, "/uav_landing/marker_pose", SENSOR_QOS)
+        self.range_pub = p.create_publisher(Range, "/ardrone/altitude", SENSOR_QOS)
 
     def ready(self):
         n = self.node
@@ -94,7 +96,8 @@ class Rig(ProbeRig):
                                and self.quad_pub.get_subscription_count() > 0
                                and (self.cov_pub.get_subscription_count() + self.pose_pub.get_subscription_count()) > 0
                                and n.state_pub.get_subscription_count() > 0
-                               and n.input_pub.get_subscription_count() > 0)
+                               and n.input_pub.get_subscription_count() > 0
+                               and self.range_pub.get_subscription_count() > 0)
 
     def set_time(self, t):
         msg = Clock()
@@ -108,6 +111,11 @@ class Rig(ProbeRig):
         self.quad_pub.publish(msg)
         assert self.spin_until(lambda: len(self.node._quad) + sum(
             v for k, v in self.node.rejected.items() if k.startswith("quad")) > n or len(self.node._quad) == 50)
+
+    def send_range(self, msg):
+        before = self.node.ranges
+        self.range_pub.publish(msg)
+        assert self.spin_until(lambda: self.node.ranges > before)
 
     def send_marker(self, msg):
         before = self.node.markers
@@ -251,6 +259,38 @@ def test_malformed_inputs_are_dropped_and_counted(rig, models, model_params):
     assert rig.spin_until(lambda: rig.diagnostics and "filter.marker.stale" in
                           {kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}["dropped"])
     assert rig.states  # still alive and publishing
+
+
+def range_msg(t, r, max_range=6.0):
+    msg = Range()
+    to_stamp(msg.header, t)
+    msg.header.frame_id = "ardrone_base_link"
+    msg.radiation_type, msg.min_range, msg.max_range, msg.range = Range.ULTRASOUND, 0.0, max_range, r
+    return msg
+
+
+def test_altitude_ranges_over_the_platform_are_fused_and_malformed_ones_dropped(rig, models):
+    geometry, _ = models
+    t, x_m = drive(rig, models, 1.0)
+    assert rig.node.ukf is not None
+    for bad in (range_msg(t, math.nan), range_msg(t, -0.1), range_msg(t, 7.0), range_msg(0.0, 0.3)):
+        rig.send_range(bad)
+    rig.send_range(range_msg(t, math.inf))  # REP 117's "no return": not fused, not malformed
+    assert {k: v for k, v in rig.node.rejected.items() if k.startswith("range")} == {
+        "range.invalid": 3, "range.stamp": 1}
+    # the marker out of view for 0.2 s; the drone now 0.15 m above the platform plane
+    t += 0.2
+    rig.set_time(t)
+    x_m = MobileRobotModel.step(x_m, U, 0.2)
+    P_p, R_p = geometry.pose(x_m)
+    x_q = np.zeros(12)
+    x_q[0:3] = P_p + R_p @ np.array([-0.2, 0.0, 0.0]) + np.array([0.0, 0.0, 0.15])
+    rig.send_quad(quad_msg(t, x_q))
+    rig.send_range(range_msg(t, 0.15))
+    assert rig.node.ukf.accepted["range"] == 1
+    rig.set_time(t + 1.1)
+    assert rig.spin_until(lambda: rig.diagnostics and {
+        kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}.get("ranges_fused") == "1")
 
 
 def test_marker_pose_without_covariance(context, models):

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from uav_landing.estimation import PlatformUKF
+from uav_landing.estimation.platform_ukf import x_m_of
 from uav_landing.estimation.timed_ukf import wrap
 from uav_landing.geometry import R_to_euler, axis_angle_to_R, rot_z
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
@@ -201,3 +202,63 @@ def test_nan_and_stale_marker_poses_are_dropped_and_counted(setup, params):
     R_cfg = np.diag(np.concatenate([params.marker_position_std_m, [params.marker_rotation_std_rad] * 3]) ** 2)
     assert sure.update_marker(0.5, P_pc, R_cp, x_q) and vague.update_marker(0.5, P_pc, R_cp, x_q, R_marker=4 * R_cfg)
     assert np.trace(vague.covariance[0:6, 0:6]) > np.trace(sure.covariance[0:6, 0:6])
+
+
+def _over_platform(geometry, x_m, height, along=-0.2):
+    """A quadrotor state `height` above the platform plane (along -z), `along` m behind its centre."""
+    P_p, R_p = geometry.pose(x_m)
+    foot = P_p + R_p @ np.array([along, 0.0, 0.0])
+    x_q = np.zeros(12)
+    x_q[0:3] = foot + np.array([0.0, 0.0, height])
+    return x_q
+
+
+def test_altimeter_ranges_over_the_platform_correct_the_height_above_it(setup, params, model_params):
+    """After a marker loss the estimate sits 7 cm behind the robot on the paper's 31.5 deg ramp:
+    a landing surface 2.6 cm too high under the drone. Ranges to the platform fix that height;
+    ranges to the ground below it (0.3 m or more further) are refused by the gate."""
+    geometry, camera = setup
+    ramp = attitude_on_ground(ground_normal(math.radians(13.0), 0.0), 0.0)
+    s_true = np.concatenate([[0.0, 0.0, 0.0], ramp, [0.25, 0.0]])
+    s_est = s_true.copy()
+    s_est[0] -= 0.07 * math.cos(math.radians(13.0))
+    s_est[2] -= 0.07 * math.sin(math.radians(13.0))
+    P0 = np.diag([0.05, 0.05, 0.05, 0.02, 0.02, 0.02, 0.05, 0.05]) ** 2
+    size = model_params.platform.size_m
+    ukf = PlatformUKF(geometry, camera, params, s_est, t0=0.0, P0=P0, platform_size=size)
+    x_q = _over_platform(geometry, x_m_of(s_true), 0.15)
+    truth = ukf.range_below(s_true, x_q[0:3])[0]
+
+    def height_error():
+        return ukf.range_below(ukf.state, x_q[0:3])[0] - truth
+
+    assert abs(height_error()) > 0.02
+    rng = np.random.default_rng(3)
+    # a ground range first: a drone whose estimate has it over the platform, a sonar seeing 0.4 m further
+    assert not ukf.update_range(1e-3, truth + 0.4, x_q)
+    assert ukf.dropped["range.gated"] == 1
+    for k in range(8):  # 0.3 s at 25 Hz; the robot stands still for the test's sake
+        ukf.ukf.x[6:8] = 0.0
+        assert ukf.update_range(1e-3 * (k + 2), truth + rng.normal(0.0, 0.02), x_q)
+    assert abs(height_error()) < 0.01
+    # nowhere near the platform: not fused, whatever the range
+    far = x_q.copy()
+    far[0] -= 2.0
+    assert not ukf.update_range(0.1, 1.0, far)
+    assert ukf.dropped["range.off_platform"] == 1
+
+
+def test_altimeter_ranges_wait_for_the_marker_to_leave_the_image(setup, params, model_params):
+    geometry, camera = setup
+    s = np.zeros(8)
+    ukf = PlatformUKF(geometry, camera, params, s, t0=0.0, platform_size=model_params.platform.size_m)
+    x_q = _over_platform(geometry, x_m_of(s), 0.2)
+    P_pc, R_cp = ukf.marker_pose(s, x_q)
+    assert ukf.update_marker(0.01, P_pc, R_cp, x_q)
+    r = ukf.range_below(s, x_q[0:3])[0]
+    assert not ukf.update_range(0.05, r, x_q)
+    assert ukf.dropped["range.marker_in_view"] == 1
+    assert ukf.update_range(0.12, r, x_q)
+    # without the platform's size the filter cannot tell what is below: ranges are not fused
+    blind = PlatformUKF(geometry, camera, params, s, t0=0.0)
+    assert not blind.update_range(0.2, r, x_q)

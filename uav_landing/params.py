@@ -302,6 +302,9 @@ class PlatformEstimatorParams:
     marker_position_std_m: tuple[float, ...] = spec("m", 1e-5, 1.0, "std of the marker position, optical frame x y z (z is depth)", length=3)
     marker_rotation_std_rad: float = spec("rad", 1e-5, 1.0, "std of the marker rotation, per axis")
     initial_std: tuple[float, ...] = spec("SI", 1e-6, 100.0, "initial std of [P_m (m, 3), euler_m (rad, 3), v (m/s), omega (rad/s)]", length=8)
+    altitude_std_m: float = spec("m", 1e-4, 1.0, "std of an /ardrone/altitude range to the platform plane")
+    altitude_gate_sigma: float = spec("-", 0.0, 100.0, "a range further than this many sigma from the predicted range to the platform is the ground's and is not fused (0: altitude ranges are not fused)")
+    altitude_edge_margin_m: float = spec("m", 0.0, 1.0, "a range is fused only when the point below the drone lies this far inside the platform's rectangle (at the estimate)")
 
 
 # --------------------------------------------------------------------------------------

@@ -12,6 +12,14 @@ returns it: position P_pc = R_c^T (P_p - P_c) and rotation R_cp = R_c^T R_p, thr
 rotation enters as the rotation vector of R_ref^T R_cp, with R_ref the prediction at the mean:
 near zero for every sigma point, so plain subtraction and averaging hold.
 
+Second measurement, over the platform only: the altimeter's range along world -z from the
+quadrotor's centre down to the platform plane (DESIGN.md section 8), h = n_p . (P_q - P_p) / n_p,z.
+It is the drone's height above the surface it lands on, the one quantity the motors-off
+decision hinges on, measured directly in the last few tenths of a second when the marker is
+already out of view. A range is fused only when the point below the drone lies inside the
+rectangle (by ``altitude_edge_margin_m``) and the range is within ``altitude_gate_sigma`` of
+the prediction: a range to the ground (0.3 m or more lower) fails that gate.
+
 The quadrotor estimate's uncertainty, a documented approximation:
 
 - its attitude error acts like measurement noise (the IMU measures attitude at a high rate, so
@@ -38,6 +46,10 @@ from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
 from uav_landing.params import PlatformEstimatorParams
 
 EULER_IDX = (3, 4, 5)
+# Ranges are fused only this long after the last marker pose's stamp: a range advances the
+# filter's clock, and a marker pose (which arrives tens of ms after its image stamp) older than
+# late_tolerance_s behind it would then be dropped. Over the platform the marker is out of view.
+RANGE_AFTER_MARKER_S = 0.1
 
 
 def x_m_of(s: np.ndarray) -> np.ndarray:
@@ -59,8 +71,10 @@ class PlatformUKF(TimedUKF):
     """The robot carrying the platform, seen through the marker (module docstring)."""
 
     def __init__(self, geometry: PlatformGeometry, camera: CameraModel, params: PlatformEstimatorParams,
-                 s0: Any, t0: float = 0.0, P0: Any = None):
+                 s0: Any, t0: float = 0.0, P0: Any = None, platform_size: Any = None):
+        """``platform_size`` [l, w] (m): without it, altimeter ranges are not fused."""
         self.geometry = geometry
+        self.half_size = None if platform_size is None else np.asarray(platform_size, dtype=float) / 2.0
         self.camera = camera
         self.params = params
         p = params
@@ -71,6 +85,7 @@ class PlatformUKF(TimedUKF):
         sp = p.sigma_points
         self._attitude_points = MerweScaledSigmaPoints(3, sp.alpha, sp.beta, sp.kappa)
         self.P_q_position = np.zeros((3, 3))
+        self.last_marker_t = -np.inf
         """The quadrotor's position covariance at the last marker update (added to the world-frame outputs)."""
 
     @staticmethod
@@ -137,7 +152,51 @@ class PlatformUKF(TimedUKF):
             return False
         if P_q is not None:
             self.P_q_position = P_q[0:3, 0:3].copy()
+        self.last_marker_t = max(self.last_marker_t, float(t))
         return True
+
+    def range_below(self, s: np.ndarray, P_q: np.ndarray) -> tuple[float, bool]:
+        """(range along -z from P_q to the platform plane, whether the point below is on the platform
+        by the edge margin), for robot state s."""
+        P_p, R_p = self.geometry.pose(x_m_of(s))
+        n = R_p[:, 2]
+        h = float(n @ (P_q - P_p)) / n[2]
+        foot = R_p.T @ (P_q - h * np.array([0.0, 0.0, 1.0]) - P_p)
+        inside = bool(h >= 0.0 and np.all(np.abs(foot[:2]) <= self.half_size - self.params.altitude_edge_margin_m))
+        return h, inside
+
+    def update_range(self, t: float, range_m: float, x_q: Any) -> bool:
+        """Fuse an altimeter range [m] taken at quadrotor estimate x_q, if it is one to the platform.
+
+        Returns False (counted in ``dropped`` as ``range.off_platform``, ``range.gated`` or
+        ``range.marker_in_view``) for a range taken where the estimate has no platform below the
+        drone, one too far from the predicted range to be the platform's, or one within
+        RANGE_AFTER_MARKER_S of the last marker pose.
+        """
+        p = self.params
+        if p.altitude_gate_sigma <= 0.0 or self.half_size is None:
+            return False
+        if np.isfinite(t) and t < self.last_marker_t + RANGE_AFTER_MARKER_S:
+            self.dropped["range.marker_in_view"] += 1
+            return False
+        if not self._accept("range", t, range_m, x_q):
+            return False
+        P_q = np.asarray(x_q, dtype=float)[0:3]
+        h, inside = self.range_below(self.ukf.x, P_q)
+        if not inside:
+            self.dropped["range.off_platform"] += 1
+            return False
+
+        def hx(s: np.ndarray) -> np.ndarray:
+            return np.array([self.range_below(s, P_q)[0]])
+
+        sig = self.ukf.sigmas_f
+        Z = np.array([hx(x) for x in sig])
+        _, S = unscented_transform_rows(Z, self.ukf.Wm, self.ukf.Wc, np.array([[p.altitude_std_m ** 2]]))
+        if (float(range_m) - h) ** 2 > p.altitude_gate_sigma ** 2 * float(S[0, 0]):
+            self.dropped["range.gated"] += 1
+            return False
+        return self._update("range", np.array([float(range_m)]), np.array([[p.altitude_std_m ** 2]]), hx)
 
     def _attitude_noise(self, hx: Any, x_q: np.ndarray, P_att: np.ndarray) -> np.ndarray:
         """Covariance of the predicted marker pose due to the quadrotor's attitude error alone."""

@@ -12,6 +12,11 @@ gating (stale / NaN / numerically rejected updates) live there.
   nearest to the image stamp (ideally it would be the quad state *at* the image stamp; at 100 Hz
   the nearest one is within 5 ms of it). A marker pose without a quad state within
   ``max_quad_state_gap_s`` of its stamp is dropped.
+- Altimeter: ``/ardrone/altitude`` (Range, the range along world -z to whatever is below). A
+  range is fused once the marker is out of view, when the estimate puts the platform under the
+  drone and the range passes the filter's gate (``PlatformUKF.update_range``): the height above
+  the landing surface in the last tenths of a second. Ranges before initialisation, negative,
+  non-finite or beyond the message's ``max_range`` are not fused.
 - Initialisation: from the first marker pose with a quad state paired to it, the robot's pose is
   ``robot_pose_from_marker`` (exact inversion of the measurement), v = omega = 0, P0 from
   ``ukf.initial_std``; the filter's clock starts at that image stamp. Nothing is published
@@ -36,6 +41,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import Odometry
+from sensor_msgs.msg import Range
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
@@ -84,6 +90,7 @@ class PlatformEstimatorNode(Node):
         self.warner = ThrottledWarner(self.get_logger().warning)
         self.ukf: PlatformUKF | None = None
         self._build_models()
+        self.ranges = 0
         self._quad: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=QUAD_BUFFER)
         self.markers = 0
         self.rejected: dict[str, int] = {}  # by the node (malformed, no quad state), before the filter
@@ -98,6 +105,7 @@ class PlatformEstimatorNode(Node):
         else:
             self.create_subscription(PoseStamped, "/uav_landing/marker_pose", self._on_marker, SENSOR_QOS)
         self.create_subscription(Odometry, "/uav_landing/quad_state", self._on_quad_state, SENSOR_QOS)
+        self.create_subscription(Range, "/ardrone/altitude", self._on_range, SENSOR_QOS)
         self.create_timer(1.0 / float(self.get_parameter("publish_rate_hz").value), self._publish)
         self.create_timer(1.0, self._diagnose)
         self.add_post_set_parameters_callback(self._on_params_set)
@@ -106,7 +114,9 @@ class PlatformEstimatorNode(Node):
 
     def _build_models(self) -> None:
         self.params: PlatformEstimatorParams = read_params(self, PlatformEstimatorParams, UKF_PREFIX)
-        self.geometry = PlatformGeometry.from_params(read_params(self, PlatformParams, PLATFORM_PREFIX))
+        platform = read_params(self, PlatformParams, PLATFORM_PREFIX)
+        self.platform_size = platform.size_m
+        self.geometry = PlatformGeometry.from_params(platform)
         self.camera = CameraModel(read_params(self, CameraParams, CAMERA_PREFIX))
         # A throw-away filter for robot_pose_from_marker (it needs only the models).
         self._init_helper = PlatformUKF(self.geometry, self.camera, self.params, np.zeros(8))
@@ -209,7 +219,8 @@ class PlatformEstimatorNode(Node):
         if self.ukf is None:
             P_m, euler_m = self._init_helper.robot_pose_from_marker(P_pc, R_cp, x_q)
             self.ukf = PlatformUKF(self.geometry, self.camera, self.params,
-                                   np.concatenate([P_m, euler_m, [0.0, 0.0]]), t0=t)
+                                   np.concatenate([P_m, euler_m, [0.0, 0.0]]), t0=t,
+                                   platform_size=self.platform_size)
             self.ukf.P_q_position = P_q[0:3, 0:3].copy()
             self.get_logger().info(f"initialised from a marker pose at {t:.3f}: robot at {np.round(P_m, 3).tolist()}")
         if self.ukf.update_marker(t, P_pc, R_cp, x_q, P_q, R_marker):
@@ -217,6 +228,27 @@ class PlatformEstimatorNode(Node):
         else:
             reasons = ", ".join(f"{k}: {n}" for k, n in sorted(self.ukf.dropped.items()))
             self.warner.warn("marker.filter", f"the filter dropped a marker pose at {t:.3f} (so far {reasons})")
+
+    def _on_range(self, msg: Range) -> None:
+        self.ranges += 1
+        t = stamp_s(msg.header.stamp)
+        problem = self._stamp_problem(t)
+        if problem:
+            self._reject("range.stamp", f"dropped an altitude range: {problem}")
+            return
+        r = msg.range
+        if not math.isfinite(r) or r < 0.0 or (msg.max_range > 0.0 and r > msg.max_range):
+            # +inf is REP 117's "no return": nothing to fuse, but not malformed either
+            if not (r == math.inf):
+                self._reject("range.invalid", f"dropped an altitude range of {r}")
+            return
+        if self.ukf is None:
+            return
+        quad = self._quad_at(t)
+        if quad is None:
+            self._reject("range.no_quad_state", f"dropped an altitude range at {t:.3f}: no quad state near its stamp")
+            return
+        self.ukf.update_range(t, r, quad[0])
 
     # -- outputs ----------------------------------------------------------------------------
 
@@ -265,6 +297,8 @@ class PlatformEstimatorNode(Node):
         status.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("initialised", self.ukf is not None), ("markers_received", self.markers),
             ("markers_accepted", 0 if self.ukf is None else self.ukf.accepted["marker"]),
+            ("ranges_received", self.ranges),
+            ("ranges_fused", 0 if self.ukf is None else self.ukf.accepted["range"]),
             ("dropped", ", ".join(f"{k}: {n}" for k, n in sorted(dropped.items()))),
             ("last_marker_age_s", f"{age:.3f}"), ("quad_states_buffered", len(self._quad)))]
         array = DiagnosticArray(status=[status])
