@@ -89,8 +89,8 @@ def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(
                           capture_output=True, text=True, timeout=150)
     assert proc.returncode in (0, 1), proc.stderr
     m = json.loads(out.read_text())
-    # Through the graph the paper flight still crashes (issue 4 is open: CPU-starved solves,
-    # estimator start-up); this checks the runner: an outcome, honest exit code, no orphans.
+    # Through the graph the paper flight lands in most runs, not all (issue 4 is open: the
+    # touchdown is too hard); this checks the runner: an outcome, honest exit code, no orphans.
     assert m["outcome"] in ("landed", "crashed"), (m.get("failure"), proc.stdout, proc.stderr)
     assert proc.returncode == (0 if m["landed"] else 1)
     assert m["touchdown_time_s"] is not None and m["horizons"] and m["input_bound_max"] is not None
