@@ -43,6 +43,7 @@ from scipy.spatial.transform import Rotation
 from uav_landing.estimation.timed_ukf import TimedUKF, unscented_transform_rows
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
+from uav_landing.models.mobile_robot import range_to_platform
 from uav_landing.params import PlatformEstimatorParams
 
 EULER_IDX = (3, 4, 5)
@@ -158,12 +159,8 @@ class PlatformUKF(TimedUKF):
     def range_below(self, s: np.ndarray, P_q: np.ndarray) -> tuple[float, bool]:
         """(range along -z from P_q to the platform plane, whether the point below is on the platform
         by the edge margin), for robot state s."""
-        P_p, R_p = self.geometry.pose(x_m_of(s))
-        n = R_p[:, 2]
-        h = float(n @ (P_q - P_p)) / n[2]
-        foot = R_p.T @ (P_q - h * np.array([0.0, 0.0, 1.0]) - P_p)
-        inside = bool(h >= 0.0 and np.all(np.abs(foot[:2]) <= self.half_size - self.params.altitude_edge_margin_m))
-        return h, inside
+        return range_to_platform(P_q, *self.geometry.pose(x_m_of(s)), self.half_size,
+                                 self.params.altitude_edge_margin_m)
 
     def update_range(self, t: float, range_m: float, x_q: Any) -> bool:
         """Fuse an altimeter range [m] taken at quadrotor estimate x_q, if it is one to the platform.

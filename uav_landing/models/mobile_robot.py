@@ -135,6 +135,16 @@ class PlatformGeometry:
         return P_p + c_land * R_p[:, 2]
 
 
+def range_to_platform(P_q: np.ndarray, P_p: np.ndarray, R_p: np.ndarray,
+                      half_size: np.ndarray, margin: float = 0.0) -> tuple[float, bool]:
+    """(distance along world -z from P_q to the platform plane, whether that point lies on the
+    platform, ``margin`` inside its rectangle): what the altimeter reads over the platform."""
+    n = R_p[:, 2]
+    h = float(n @ (P_q - P_p)) / n[2]  # P_q - h e3 lies in the plane
+    foot = R_p.T @ (P_q - h * E3 - P_p)
+    return h, bool(h >= 0.0 and np.all(np.abs(foot[:2]) <= np.asarray(half_size) - margin))
+
+
 def marker_corners(P_p: np.ndarray, R_p: np.ndarray, size_m: float) -> np.ndarray:
     """The marker's corners in the world, OpenCV order (top-left, top-right, bottom-right, bottom-left).
 

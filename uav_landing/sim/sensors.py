@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from uav_landing.geometry import euler_to_R
 from uav_landing.models import PlatformGeometry
+from uav_landing.models.mobile_robot import range_to_platform
 from uav_landing.params import SensorParams
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -75,10 +76,8 @@ def vertical_range(P_q: np.ndarray, x_m: np.ndarray, geometry: PlatformGeometry,
 
     The ground is the plane through the world origin with normal ``n_ground``.
     """
-    P_p, R_p = geometry.pose(x_m)
-    n_p = R_p[:, 2]
-    s = float(n_p @ (P_q - P_p)) / n_p[2]  # P_q - s e3 lies in the platform plane
-    if s >= 0.0 and np.all(np.abs((R_p.T @ (P_q - s * E3 - P_p))[:2]) <= half_size):
+    s, on_platform = range_to_platform(P_q, *geometry.pose(x_m), half_size)
+    if on_platform:
         return s
     return float(n_ground @ P_q) / n_ground[2]
 
