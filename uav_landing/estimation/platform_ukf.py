@@ -86,8 +86,9 @@ class PlatformUKF(TimedUKF):
         sp = p.sigma_points
         self._attitude_points = MerweScaledSigmaPoints(3, sp.alpha, sp.beta, sp.kappa)
         self.P_q_position = np.zeros((3, 3))
-        self.last_marker_t = -np.inf
         """The quadrotor's position covariance at the last marker update (added to the world-frame outputs)."""
+        self.last_marker_t = -np.inf
+        """The stamp of the newest marker pose fused (ranges wait RANGE_AFTER_MARKER_S after it)."""
 
     @staticmethod
     def _process_noise(p: PlatformEstimatorParams) -> np.ndarray:

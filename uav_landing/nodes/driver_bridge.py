@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import math
 
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
-from builtin_interfaces.msg import Time
 from std_msgs.msg import Empty, String
 
 from uav_landing.drivers.ardrone import Watchdog, clamped_components, cmd_vel_to_command, command_to_cmd_vel

@@ -41,10 +41,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import Range
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.time import Time
+from sensor_msgs.msg import Range
 
 from uav_landing.estimation import PlatformUKF
 from uav_landing.geometry import E_inv, R_to_euler, euler_to_R

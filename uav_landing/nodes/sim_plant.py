@@ -119,13 +119,14 @@ class SimPlant(Node):
                         "as fast as the node spins", floating_point_range=[float_range(0.0, 100.0)], **ro))
         self.declare_parameter("lockstep", False, ParameterDescriptor(
             description="advance one control period per /ardrone/cmd_vel received (results do not "
-                        "depend on CPU speed); the hold before the start runs freely", **ro))
+                        "depend on CPU speed); the hold before the start runs freely, or with "
+                        "lockstep_tick_topic on the ticks once they flow", **ro))
         self.declare_parameter("lockstep_tick_topic", "", ParameterDescriptor(
             description="lockstep on the controller's ticks: at each period's start wait for a "
                         "builtin_interfaces/Time of that period's start on this topic (driver_bridge's "
-                        "/uav_landing/bridge_tick goes out once per controller tick, after its cmd_vel), then fly the newest cmd_vel, advancing "
-                        "at real_time_factor within the period (0: at once). Empty: one period per "
-                        "cmd_vel received", **ro))
+                        "/uav_landing/bridge_tick goes out once per controller tick, after its cmd_vel), "
+                        "then fly the newest cmd_vel, advancing at real_time_factor within the period "
+                        "(0: at once). Empty: one period per cmd_vel received", **ro))
         self.declare_parameter("hold_until_command", True, ParameterDescriptor(
             description="hold the drone on station at the scenario's start (moving with the "
                         "platform) until the first cmd_vel that is not hover", **ro))
