@@ -147,3 +147,6 @@ nmpc_controller:
         # Compile the solvers to C once (about 90 s for K = 2..10 on two cores, cached under
         # ~/.cache/uav_landing, keyed by the formulation): 2-3x faster periods.
         jit: true
+        # The period's candidates (K_mean - 1 .. K_mean + 1) solved on two threads at once: the
+        # same plans, p95 27-31 instead of 37 ms on this 2-core machine (uav-landing-bench).
+        threads: 2

@@ -209,3 +209,20 @@ def test_platform_prediction_is_the_robot_model_stepped_with_u_m_held(controller
         # the target's velocity: platform velocity (8b) plus the turn about the target's lever arm
         np.testing.assert_allclose(pred.V_target[k], V + np.cross(R @ omega_p, pred.P_target[k] - P), atol=1e-12)
         x = MobileRobotModel.step(x, u_m, dt)
+
+
+def test_solving_the_candidates_on_threads_gives_the_same_plans(model_params, mpc_params):
+    """Threads change when the candidates are solved, not what is chosen."""
+    outputs = {}
+    for threads in (1, 2):
+        mpc = dataclasses.replace(mpc_params, solver=dataclasses.replace(mpc_params.solver, threads=threads))
+        ctrl = NmpcController(model_params, mpc)
+        x_q, x_m, u_m = paper_like_start(ctrl, behind=0.6, above=0.2)
+        ctrl.reset(x_q, x_m, u_m, np.zeros(4))
+        ctrl.K_mean = 5
+        outputs[threads] = [ctrl.step(x_q, x_m, u_m) for _ in range(2)]
+        ctrl.close()
+    assert set(outputs[1][0].candidates) == {4, 5, 6}
+    for a, b in zip(outputs[1], outputs[2]):
+        assert a.candidates == b.candidates and a.K_opt == b.K_opt
+        np.testing.assert_array_equal(a.u_q, b.u_q)

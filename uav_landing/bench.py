@@ -1,6 +1,7 @@
 """``uav-landing-bench``: the paper's scenario in closed loop, once per NLP backend, side by side.
 
     uav-landing-bench [--scenario FILE] [--backends fatrop ipopt] [--params FILE ...] [--no-jit]
+                      [--threads N] [--repeat N]
 
 Every backend solves the same formulation (same weights, constraints, horizons, warm starts)
 in the same process. Per backend it prints the control-period time (all candidate horizons
@@ -53,6 +54,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--params", nargs="+", type=Path, default=[config_dir() / "ardrone_pioneer.yaml"])
     parser.add_argument("--sim-params", type=Path, default=config_dir() / "sim.yaml")
     parser.add_argument("--no-jit", action="store_true", help="interpreted solvers (no compiler)")
+    parser.add_argument("--repeat", type=int, default=3, metavar="N",
+                        help="fly the scenario N times per backend and pool the periods (default 3)")
+    parser.add_argument("--threads", type=int, metavar="N",
+                        help="solve a period's candidates on N threads (default: mpc.solver.threads)")
     args = parser.parse_args(argv)
 
     scenario = load_scenario(args.scenario)
@@ -60,6 +65,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     mpc = load_mpc_params(args.params)
     if args.no_jit:
         mpc = dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False))
+    if args.repeat < 1:
+        parser.error(f"--repeat must be >= 1, got {args.repeat}")
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error(f"--threads must be >= 1, got {args.threads}")
+        mpc = dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, threads=args.threads))
     sim = load_sim_params([*args.params, args.sim_params])
 
     rows = []
@@ -68,16 +79,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         controller = NmpcController(model, mpc, backend=backend)
         build_s = time.perf_counter() - t0
         rec = _Recorder(controller)
-        metrics = run(scenario, model, sim, rec).metrics()
+        reset_ms = []
+        for _ in range(args.repeat):  # the same flight each time: more periods, steadier figures
+            metrics = run(scenario, model, sim, rec).metrics()
+            reset_ms.append(rec.reset_ms)
+        controller.close()
         ms = np.array([o.solve_ms for o in rec.outputs if o.K_opt > 0 or o.status == "complete"])
         its = np.array([o.iterations_total for o in rec.outputs])
-        rows.append((backend, ms, its, rec.reset_ms, build_s, metrics))
+        rows.append((backend, ms, its, float(np.median(reset_ms)), build_s, metrics))
 
     ref = next((np.median(r[1]) for r in rows if r[0] == "ipopt"), None)
     jit = "interpreted" if args.no_jit or not mpc.solver.jit else "compiled (cached)"
-    print(f"scenario {scenario.name}: {len(rows[0][1])} control periods, candidates K_mean +- "
+    print(f"scenario {scenario.name}: {len(rows[0][1])} control periods ({args.repeat} flights), candidates K_mean +- "
           f"{mpc.horizon.search_radius}, K_max {mpc.horizon.K_max}, {jit}, "
-          f"{mpc.constraints.input_constraint} input bound")
+          f"{mpc.constraints.input_constraint} input bound, {mpc.solver.threads} solver thread(s)")
     header = (f"{'backend':8s} {'median':>7s} {'p95':>7s} {'max':>7s}  {'iter/period':>11s}  "
               f"{'cold solve':>10s}  {'build':>6s}  {'outcome':18s} {'vs ipopt':>8s}")
     print(header)

@@ -182,6 +182,8 @@ class SolverSettings:
     max_failures: int = spec("-", 1, 100, "periods of failed solves flown on the shifted plan before hovering")
     lambda_eps: float = spec("-", 0.0, 0.1, "smoothing of the support value in g_c (collision.support_value)")
     jit: bool = spec("-", desc="compile the NLP functions to C (cached on disk; needs gcc)")
+    threads: int = spec("-", 1, 64, "candidate horizons of one period solved at once, one thread each "
+                        "(the solvers run outside Python's lock); 1: one after another")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import multiprocessing
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -61,11 +61,19 @@ class NmpcController:
         # Every inner NLP is built here, once; a period only fills in parameters and guesses.
         self.solvers = {K: InnerSolver(self.terms, K, mpc, self.backend, jit=mpc.solver.jit)
                         for K in range(2, K_max + 1)}
+        # The candidates of a period are independent NLPs with solvers of their own, and CasADi
+        # lets go of Python's lock while it solves: threads run them side by side.
+        self._pool = ThreadPoolExecutor(mpc.solver.threads, "nmpc") if mpc.solver.threads > 1 else None
         self.K_mean = mpc.horizon.K_init
         self.u_applied = HOVER.copy()
         self.plan: _Plan | None = None
         self.failures = 0
         self.done = False
+
+    def close(self) -> None:
+        """Stop the solver threads (the controller cannot step after this)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
 
     def retune(self, mpc: MpcParams, input_bounds: InputBounds) -> None:
         """New cost weights, input bounds u_B and search radius r, used from the next step on.
@@ -139,12 +147,20 @@ class NmpcController:
         best: InnerSolution | None = None
         candidates: dict[int, float] = {}
         total_iterations = 0
-        for K in self._candidates():
+        Ks = self._candidates()
+        guesses = {K: self._guess(K) for K in Ks if K >= 2}
+
+        def solve(K: int) -> InnerSolution:
             if K <= 1:
                 J, X = self.terms.rollout_cost(K, x_q, self.u_applied, pred, d_init)
-                sol = InnerSolution(K, X, np.tile(self.u_applied, (K, 1)), J, 0, np.isfinite(J), "roll-out")
-            else:
-                sol = self.solvers[K].solve(x_q, self.u_applied, pred, d_init, self._guess(K))
+                return InnerSolution(K, X, np.tile(self.u_applied, (K, 1)), J, 0, np.isfinite(J), "roll-out")
+            return self.solvers[K].solve(x_q, self.u_applied, pred, d_init, guesses[K])
+
+        if self._pool is not None and len(guesses) > 1:
+            solutions = list(self._pool.map(solve, Ks))
+        else:
+            solutions = [solve(K) for K in Ks]
+        for K, sol in zip(Ks, solutions):  # in candidate order, so that ties go the same way
             candidates[K] = sol.cost if sol.usable else np.inf
             total_iterations += sol.iterations
             if sol.usable and (best is None or sol.cost < best.cost):
