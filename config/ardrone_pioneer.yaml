@@ -122,6 +122,8 @@ nmpc_controller:
         # contact once the motors stop).
         Q_lambda: 10000.0
         slack_penalty: 1000.0
+        # Used only when constraints.blind_landing_s asks for the marker to stay in view.
+        marker_view_penalty: 200.0
       constraints:
         # The box (3) is exact and cheaper for solvers that take bounds natively; the
         # superellipse (14) was the paper's way to cut constraints for its AL solver.
@@ -133,6 +135,14 @@ nmpc_controller:
         # the plan closes the last gap at about approach_speed.
         approach_speed_mps: 0.25
         clearance_margin_m: 0.15
+        # The plan may lose the marker in its last blind_landing_s only. At K_max dt (0.8 s)
+        # or more nothing is asked: the default, which lands softest (the marker leaves the image
+        # about 1.05 s before touchdown on paper.yaml). config/marker_in_view.yaml asks 0.4 s
+        # and keeps it until 0.5 s before touchdown, at some cost in touchdown speed and
+        # attitude (README, "Keeping the marker in view").
+        blind_landing_s: 0.8
+        marker_margin_px: 5.0
+        marker_view_until_m: 0.0
       solver:
         backend: fatrop
         max_iter: 30

@@ -62,3 +62,25 @@ def test_paper_scenario_meets_the_papers_figures(flights):
     steps = -np.diff(K[drop - 1:])
     assert np.all(steps >= 0) and np.mean(steps == 1) >= 0.75
     assert K[-1] <= 1
+
+
+@pytest.mark.slow
+def test_marker_in_view_yaml_keeps_the_marker_until_the_final_steps(mpc_params):
+    """config/marker_in_view.yaml: the paper's "lost only during the final steps" (<= 0.6 s,
+    the issue's bound), still a landing within the bounds every scenario is held to."""
+    import dataclasses
+
+    from uav_landing.params import load_mpc_params
+
+    mpc = load_mpc_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "marker_in_view.yaml"])
+    mpc = dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False))
+    base = load_model_params(CONFIG / "ardrone_pioneer.yaml")
+    sim = load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"])
+    scenario = load_scenario(scenarios_dir() / "paper.yaml")
+    model = scenario.model_params(base)
+    m = run(scenario, model, sim, NmpcController(model, mpc)).metrics()
+    assert m["outcome"] == "landed", m.get("crash_reason")
+    assert m["marker_lost_before_touchdown_s"] <= 0.6
+    assert m["touchdown_time_s"] <= 2.5 and m["position_error_m"] <= 0.04
+    assert m["input_bound_max"] <= 1.0 + 1e-9 and m["min_clearance_m"] >= -0.005
+    assert m["velocity_error_mps"] <= 0.5 and m["attitude_error_deg"] <= 10.0

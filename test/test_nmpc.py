@@ -211,6 +211,75 @@ def test_platform_prediction_is_the_robot_model_stepped_with_u_m_held(controller
         x = MobileRobotModel.step(x, u_m, dt)
 
 
+
+@pytest.fixture(scope="module")
+def view_controller(model_params):
+    """The controller with config/marker_in_view.yaml over the shipped settings, interpreted."""
+    from uav_landing.params import load_mpc_params
+
+    from conftest import CONFIG
+
+    mpc = load_mpc_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "marker_in_view.yaml"])
+    return NmpcController(model_params, dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False)))
+
+
+def _corner_pixels(controller, x_q, pred, k):
+    from uav_landing.models import CameraModel
+    from uav_landing.models.mobile_robot import marker_corners
+
+    cam = CameraModel(controller.model.camera)
+    P_c, R_c = cam.pose(x_q)
+    corners = marker_corners(pred.P_p[k], pred.R_p[k], controller.model.platform.marker.size_m)
+    return cam.project((corners - P_c) @ R_c)
+
+
+def test_view_steps_end_blind_landing_s_before_the_plan_ends(controller, view_controller):
+    dt = view_controller.dt
+    blind = view_controller.mpc.constraints.blind_landing_s
+    for K, solver in view_controller.solvers.items():
+        assert solver.view_steps == [k for k in range(2, K + 1) if (K - k) * dt >= blind - 1e-9]
+    assert view_controller.solvers[10].view_steps == [2, 3, 4, 5]  # 0.4 s blind at dt = 0.08 s
+    assert view_controller.solvers[6].view_steps == []  # the last 0.4 s of a landing may fly blind
+    # the shipped default (0.8 s = K_max dt) asks nothing: the NLPs have no such rows
+    assert all(s.view_steps == [] for s in controller.solvers.values())
+    assert controller.solvers[10].nw == view_controller.solvers[10].nw - 4
+
+
+def test_the_marker_view_price_fades_out_near_the_platform(view_controller):
+    terms = view_controller.terms
+    d_off = view_controller.mpc.constraints.marker_view_until_m
+    penalty = view_controller.mpc.weights.marker_view_penalty
+    assert terms.weight_vector(d_off + 1.0)[29] == penalty
+    assert terms.weight_vector(d_off + 0.1)[29] == pytest.approx(0.5 * penalty)
+    assert 0.0 < terms.weight_vector(d_off - 0.1)[29] <= 1e-3 * penalty  # small, never free
+
+
+@pytest.mark.parametrize("penalty, in_view", [(1e4, True), (1.0, False)])
+def test_a_plan_keeps_every_marker_corner_in_the_image_before_the_blind_window(view_controller, penalty,
+                                                                               in_view):
+    """From 1.5 m behind, the fastest plan pitches the marker out of the top of the image by
+    step 5; priced high enough, the soft constraint holds it margin pixels inside the edges."""
+    ctrl = view_controller
+    mpc0 = ctrl.mpc
+    mpc = dataclasses.replace(mpc0, weights=dataclasses.replace(mpc0.weights, marker_view_penalty=penalty))
+    ctrl.retune(mpc, ctrl.model.input_bounds)
+    try:
+        x_q, x_m, u_m = paper_like_start(ctrl)
+        K = 10
+        pred = predict_platform(x_m, u_m, ctrl.geometry, ctrl.dt, K, ctrl.c_land)
+        d_init = float(np.linalg.norm(x_q[0:3] - pred.P_target[0]))
+        sol = ctrl.solvers[K].solve(x_q, np.zeros(4), pred, d_init, np.zeros((K, 4)), max_iter=500)
+        assert sol.usable
+        cam, m = ctrl.model.camera, mpc.constraints.marker_margin_px
+        inside = []
+        for k in ctrl.solvers[K].view_steps:
+            uv = _corner_pixels(ctrl, sol.X[k], pred, k)
+            inside.append(bool(np.all((uv[:, 0] >= m - 0.5) & (uv[:, 0] <= cam.width - m + 0.5)
+                                      & (uv[:, 1] >= m - 0.5) & (uv[:, 1] <= cam.height - m + 0.5))))
+        assert all(inside) if in_view else not all(inside)
+    finally:
+        ctrl.retune(mpc0, ctrl.model.input_bounds)
+
 def test_solving_the_candidates_on_threads_gives_the_same_plans(model_params, mpc_params):
     """Threads change when the candidates are solved, not what is chosen."""
     outputs = {}

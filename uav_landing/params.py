@@ -167,6 +167,7 @@ class CostWeights:
     Q_L_rate: float = spec("s^2", 0.0, 1e6, "J_L weight on omega_q - R_q^T R_p omega_p")
     Q_lambda: float = spec("1/m^2", 0.0, 1e8, "terminal clearance weight on lambda_qp(x_K)^2: touch down, do not hover above")
     slack_penalty: float = spec("1/m", 0.0, 1e8, "L1 price of softening the collision constraint g_c")
+    marker_view_penalty: float = spec("1/m", 1.0, 1e8, "L1 price per metre by which a marker corner lies outside the image (across the optical axis, at its depth), at the steps before a plan's last constraints.blind_landing_s")
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,9 @@ class ConstraintSettings:
     input_constraint: str = spec("-", desc="input bound on the free inputs: the box (3) or the superellipse g_b (14)", choices=("box", "superellipse"))
     approach_speed_mps: float = spec("m/s", 0.01, 5.0, "funnel of g_c: the hull keeps v (K - k) dt clear of the plane at step k")
     clearance_margin_m: float = spec("m", 0.0, 1.0, "largest clearance the funnel asks for")
+    blind_landing_s: float = spec("s", 0.0, 10.0, "a plan keeps the whole marker in the image (softened, priced by weights.marker_view_penalty) except in its last blind_landing_s; K_max dt or more: nothing is asked, as in the paper, whose J_V only pulls the marker towards the image centre")
+    marker_margin_px: float = spec("px", 0.0, 100.0, "how far inside the image edges a plan keeps the marker's corners")
+    marker_view_until_m: float = spec("m", 0.0, 10.0, "closer than this to the landing target the marker may leave the image (the price fades in over the next 0.2 m); 0: kept in view at any distance (before the blind window)")
 
 
 @dataclass(frozen=True)

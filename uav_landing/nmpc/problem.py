@@ -8,6 +8,8 @@ Layout, chosen so that fatrop's structure detection sees an optimal control prob
 - the control of stage k is c_k = [u_q(k+1), s_k]: the next command and, for k >= 2, the
   slack s_k that softens g_c(x_q(k)) <= 0 (9e) as an exact L1 penalty. x_q(1) is fixed by
   u_q(0) whatever the integrator, so g_c starts at k = 2;
+- at the steps that must keep the marker in view (:meth:`CostTerms.view_steps`; none by
+  default), c_k (or the terminal stage) also carries the slack of the 16 marker-view rows;
 - the terminal stage K carries its own slack s_K; u_q(K) is never applied, so its only cost is
   the Delta u regulariser that makes it equal to u_q(K - 1);
 - within each stage the dynamics rows come first, then that stage's path constraints.
@@ -40,16 +42,22 @@ NP_STAGE = 21
 # Cost weights and input bounds are NLP parameters, not constants: a change made on a running
 # controller takes effect at the next period without rebuilding (or recompiling) anything.
 # Order: Q_A (12), R_A (4), W_L, Q_L position, velocity, alignment, rate, Q_lambda, slack
-# penalty, eps_cone, u_B (4), position_huber.
-NP_WEIGHTS = 12 + 4 + 8 + 4 + 1
+# penalty, eps_cone, u_B (4), position_huber, marker-view penalty, marker margin (px), marker
+# half side (m).
+NP_WEIGHTS = 12 + 4 + 8 + 4 + 1 + 3
 NP_HEAD = NX + NU + 2 + NP_WEIGHTS  # x_q0, u_q0, w_a, w_v, weights
+# The marker-view price fades out over 0.2 m, but never to 0: a slack that costs nothing is
+# unbounded, and the interior point iterations then double (measured: 51 against 32 per period).
+VIEW_RAMP_M = 0.2
+VIEW_FLOOR = 1e-3
 
 
-def weight_vector(w: CostWeights, u_B: Sequence[float]) -> np.ndarray:
+def weight_vector(w: CostWeights, u_B: Sequence[float], marker_margin_px: float = 0.0,
+                  marker_size_m: float = 0.0) -> np.ndarray:
     """The NLP's weight parameters, in the order the problem reads them."""
     return np.array([*w.Q_A, *w.R_A, w.W_L, w.Q_L_position, w.Q_L_velocity, w.Q_L_alignment,
-                     w.Q_L_rate, w.Q_lambda, w.slack_penalty, w.eps_cone, *u_B, w.position_huber_m],
-                    dtype=float)
+                     w.Q_L_rate, w.Q_lambda, w.slack_penalty, w.eps_cone, *u_B, w.position_huber_m,
+                     w.marker_view_penalty, marker_margin_px, marker_size_m / 2.0], dtype=float)
 
 
 @dataclass
@@ -148,6 +156,18 @@ class CostTerms:
                + Q_La * align + Q_Lr * ca.sumsqr(rate_err) + Q_lam * lam**2)
         self.terminal = ca.Function("terminal", [x, p, wv, K], [J_L])
 
+        # The whole marker in the image: each corner margin pixels inside each edge, as
+        # rows <= 0 that are linear in the corner's optical-frame coordinates (x, y, z), in metres.
+        cam = model.camera
+        margin, half = wv[30], wv[31]
+        rows = []
+        for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+            c = self.camera.point_in_camera(x, P_p + R_p @ ca.vertcat(sx * half, sy * half, 0.0))
+            cx_, cy_, cz = c[0], c[1], c[2]
+            rows += [-(cx_ + (cam.cx - margin) / cam.fx * cz), cx_ - (cam.width - margin - cam.cx) / cam.fx * cz,
+                     -(cy_ + (cam.cy - margin) / cam.fy * cz), cy_ - (cam.height - margin - cam.cy) / cam.fy * cz]
+        self.marker_view = ca.Function("marker_view", [x, p, wv], [ca.vertcat(*rows)])
+
     def weights_for(self, K: int, d_init: float) -> tuple[float, float]:
         """w_a (10b) and w_v for horizon K at the current distance d_init."""
         w = self.mpc.weights
@@ -155,8 +175,27 @@ class CostTerms:
         w_v = w.W_V * (d_init / (w.d_vref + d_init)) ** 2 / (K + 1)
         return w_a, w_v
 
-    def weight_vector(self) -> np.ndarray:
-        return weight_vector(self.mpc.weights, self.model.input_bounds.u_B)
+    def weight_vector(self, d_init: float | None = None) -> np.ndarray:
+        """The NLP's weights; with d_init, the marker-view price faded out near the platform."""
+        wv = weight_vector(self.mpc.weights, self.model.input_bounds.u_B,
+                           self.mpc.constraints.marker_margin_px, self.model.platform.marker.size_m)
+        if d_init is not None:
+            wv[29] *= self.view_activation(d_init)
+        return wv
+
+    def view_activation(self, d_init: float) -> float:
+        """1 far from the platform, VIEW_FLOOR within constraints.marker_view_until_m, linear over
+        VIEW_RAMP_M between (1 everywhere when it is 0)."""
+        d_off = self.mpc.constraints.marker_view_until_m
+        if d_off <= 0.0:
+            return 1.0
+        return float(np.clip((d_init - d_off) / VIEW_RAMP_M, VIEW_FLOOR, 1.0))
+
+    def view_steps(self, K: int) -> list[int]:
+        """Steps of a K-step plan at which the whole marker must be in view: from k = 2 (x_q(1)
+        is fixed by u_q(0)) up to blind_landing_s before the plan's end."""
+        blind = self.mpc.constraints.blind_landing_s
+        return [k for k in range(2, K + 1) if (K - k) * self.model.dt >= blind - 1e-9]
 
     def rollout(self, x_q0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """x_q(0..len(U)) under the inputs U, by the discrete model (one CasADi call)."""
@@ -224,12 +263,14 @@ class InnerSolver:
         x_q0, u_q0 = p[0:NX], p[NX:NX + NU]
         w_a, w_v = p[NX + NU], p[NX + NU + 1]
         wv = p[NX + NU + 2:NP_HEAD]
-        rho, u_B = wv[22], wv[24:28]
+        rho, u_B, rho_view = wv[22], wv[24:28], wv[29]
         stage_p = [p[NP_HEAD + k * NP_STAGE: NP_HEAD + (k + 1) * NP_STAGE] for k in range(K + 1)]
 
+        view = set(terms.view_steps(K))
+        self.view_steps = sorted(view)
         z = [ca.SX.sym(f"z{k}", NZ) for k in range(K + 1)]
-        c = [ca.SX.sym(f"c{k}", NU + (1 if k >= 2 else 0)) for k in range(K)]
-        s_K = ca.SX.sym("s_K")
+        c = [ca.SX.sym(f"c{k}", NU + (1 if k >= 2 else 0) + (1 if k in view else 0)) for k in range(K)]
+        s_K = ca.SX.sym("s_K", 1 + (1 if K in view else 0))
 
         w_vars, g, lbg, ubg, equality = [], [], [], [], []
         J = 0
@@ -243,11 +284,14 @@ class InnerSolver:
 
         cons = mpc.constraints
 
-        def path(k: int, x: Any, slack: Any) -> None:
+        def path(k: int, x: Any, slack: Any, view_slack: Any) -> None:
             if k >= 2:  # g_c(x_q(k)) <= -funnel(k) + s_k, s_k >= 0
                 funnel = min(cons.clearance_margin_m, cons.approach_speed_mps * (K - k) * terms.model.dt)
                 add(terms.g_c(x, stage_p[k]) - slack, -ca.inf, -funnel, False)
                 add(slack, 0.0, ca.inf, False)
+            if k in view:  # every marker corner inside the image, softened by one slack
+                add(terms.marker_view(x, stage_p[k], wv) - view_slack, -ca.inf, 0.0, False)
+                add(view_slack, 0.0, ca.inf, False)
 
         for k in range(K):
             x_k, u_k = z[k][0:NX], z[k][NX:NZ]
@@ -261,14 +305,19 @@ class InnerSolver:
             else:  # the box (3), scaled so the bounds can be parameters
                 add(v_k / u_B, -1.0, 1.0, False)
             slack = c[k][NU] if k >= 2 else None
-            path(k, x_k, slack)
+            view_slack = c[k][c[k].shape[0] - 1] if k in view else None
+            path(k, x_k, slack, view_slack)
             J += terms.stage_state(x_k, stage_p[k], wv, w_a, w_v) + terms.stage_input(u_k, v_k, wv, w_a)
             if slack is not None:
                 J += rho * slack
+            if view_slack is not None:
+                J += rho_view * view_slack
         w_vars += [z[K], s_K]
-        path(K, z[K][0:NX], s_K)
-        J += (terms.stage_state(z[K][0:NX], stage_p[K], wv, w_a, w_v) + rho * s_K
+        path(K, z[K][0:NX], s_K[0], s_K[1] if K in view else None)
+        J += (terms.stage_state(z[K][0:NX], stage_p[K], wv, w_a, w_v) + rho * s_K[0]
               + terms.terminal(z[K][0:NX], stage_p[K], wv, K))
+        if K in view:
+            J += rho_view * s_K[1]
 
         nlp = {"x": ca.vertcat(*w_vars), "f": J, "g": ca.vertcat(*g), "p": p}
         self.nw = nlp["x"].shape[0]
@@ -278,7 +327,7 @@ class InnerSolver:
         sizes = []
         for k in range(K):
             sizes += [NZ, c[k].shape[0]]
-        sizes += [NZ, 1]
+        sizes += [NZ, s_K.shape[0]]
         self._offsets = np.concatenate([[0], np.cumsum(sizes)])
         self._nlp, self._equality, self._jit = nlp, equality, jit
         self.compiled_now = False
@@ -316,16 +365,19 @@ class InnerSolver:
         o = self._offsets
         return slice(o[2 * k], o[2 * k + 1]), slice(o[2 * k + 1], o[2 * k + 2])
 
-    def pack(self, Z: np.ndarray, V: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """Flat initial guess from Z (K+1, 16), V (K, 4) and slacks S (K+1,)."""
+    def pack(self, Z: np.ndarray, V: np.ndarray, S: np.ndarray, S_view: np.ndarray | None = None) -> np.ndarray:
+        """Flat initial guess from Z (K+1, 16), V (K, 4), collision slacks S (K+1,) and
+        marker-view slacks S_view (K+1,; zero if None)."""
         w = np.zeros(self.nw)
+        S_view = np.zeros(self.K + 1) if S_view is None else S_view
         for k in range(self.K + 1):
             sz, sc = self._slices(k)
             w[sz] = Z[k]
+            extra = [S_view[k]] if k in self.view_steps else []
             if k < self.K:
-                w[sc] = np.concatenate([V[k], [S[k]] if k >= 2 else []])
+                w[sc] = np.concatenate([V[k], [S[k]] if k >= 2 else [], extra])
             else:
-                w[sc] = S[k]
+                w[sc] = np.concatenate([[S[k]], extra])
         return w
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -342,13 +394,18 @@ class InnerSolver:
         """
         terms, K = self.terms, self.K
         w_a, w_v = terms.weights_for(K, d_init)
-        p = np.concatenate([x_q0, u_q0, [w_a, w_v], terms.weight_vector(), pred.table[:K + 1].ravel()])
+        wv = terms.weight_vector(d_init)
+        p = np.concatenate([x_q0, u_q0, [w_a, w_v], wv, pred.table[:K + 1].ravel()])
         U = np.vstack([u_q0, V_guess])  # u_q(0..K)
         X = terms.rollout(x_q0, U[:K])
         Z = np.hstack([X, U[:K + 1]])
         S = np.zeros(K + 1)
         S[2:] = np.maximum(0.0, terms.g_c_map(X[2:], pred, range(2, K + 1)))
-        w0 = self.pack(Z, V_guess, S)
+        S_view = np.zeros(K + 1)
+        if self.view_steps:
+            for k in self.view_steps:
+                S_view[k] = max(0.0, float(np.max(np.asarray(terms.marker_view(X[k], pred.stage_params(k), wv)))))
+        w0 = self.pack(Z, V_guess, S, S_view)
         budget = max_iter or self.settings.max_iter
         iterations, res, stats = 0, None, {}
         while iterations < budget:
