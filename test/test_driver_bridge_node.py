@@ -170,25 +170,28 @@ def test_motors_off_by_land_and_live_timeout_change(rig):
     assert not rig.resets
 
 
-def test_each_status_is_relayed_as_its_ticks_time_after_the_ticks_cmd_vel(rig):
-    """What a lockstep simulator waits for: after the controller's status, the stamp of the
-    command of that tick, and only once that command has gone out as cmd_vel."""
-    from builtin_interfaces.msg import Time
-
+def test_each_status_is_relayed_as_a_tick_carrying_that_ticks_cmd_vel(rig):
+    """What a lockstep simulator waits for: after the controller's status, the cmd_vel the
+    bridge sent for that tick, stamped with the tick's time (the command's stamp), in one
+    message: DDS keeps no order across topics, so a separate cmd_vel may arrive after it."""
     got = []
-    rig.probe.create_subscription(Time, "/uav_landing/bridge_tick",
-                                  lambda m: got.append((m, len(rig.cmd_vel), last_cmd(rig))), COMMAND_QOS)
+    rig.probe.create_subscription(TwistStamped, "/uav_landing/bridge_tick", got.append, COMMAND_QOS)
     assert rig.ready() and rig.spin_until(lambda: rig.bridge.tick_pub.get_subscription_count() > 0)
     rig.status("IDLE")
     rig.spin_for(0.1)
     assert got == []  # no command yet: no tick time to relay
+    theta_max = rig.bridge.params.limits.euler_angle_max
     for theta in (0.1, -0.2):
         msg = TwistStamped()
         msg.header.stamp.sec, msg.header.stamp.nanosec = 7, int(theta * 1e9) % 1_000_000_000
         msg.twist.angular.y = theta
         rig.command_pub.publish(msg)
         rig.status("APPROACH")
-        assert rig.spin_until(lambda: len(got) > 0 and got[-1][0].nanosec == msg.header.stamp.nanosec)
-        stamp, _, cmd = got[-1]
-        assert stamp.sec == 7
-        assert cmd.linear.x == pytest.approx(theta / rig.bridge.params.limits.euler_angle_max)
+        assert rig.spin_until(lambda: len(got) > 0 and got[-1].header.stamp.nanosec == msg.header.stamp.nanosec)
+        tick = got[-1]
+        assert tick.header.stamp.sec == 7 and tick.header.frame_id == "cmd_vel"
+        assert tick.twist.linear.x == pytest.approx(theta / theta_max)  # the normalised pitch sent
+        assert rig.spin_until(lambda: commanded(last_cmd(rig), theta))  # as the cmd_vel said
+    rig.status("COMPLETE")
+    assert rig.spin_until(lambda: got[-1].header.frame_id == "reset")
+    assert is_hover(got[-1].twist) and rig.spin_until(lambda: rig.resets)

@@ -7,10 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from builtin_interfaces.msg import Time as TimeMsg
 import rclpy
 import yaml
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -241,37 +240,48 @@ def test_non_finite_cmd_vel_is_dropped_and_land_descends_to_contact(make_rig, tm
     assert rig.sim.motors_cut  # cut at contact (queued: the plant no longer steps)
 
 
-def _tick_msg(t):
-    return TimeMsg(sec=int(t), nanosec=round((t - int(t)) * 1e9))
+def _tick_msg(t, x=0.0, frame="cmd_vel"):
+    """driver_bridge's tick: the cmd_vel it sent (normalised pitch x), stamped with the tick's time."""
+    msg = TwistStamped()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), round((t - int(t)) * 1e9)
+    msg.header.frame_id = frame
+    msg.twist.linear.x = x
+    return msg
 
 
-def test_lockstep_on_the_controllers_ticks_flies_its_newest_command(make_rig):
+def test_lockstep_on_the_controllers_ticks_flies_the_ticks_command(make_rig):
     """With lockstep_tick_topic the plant waits at each period's start for the controller's tick
-    of that period (builtin_interfaces/Time, as driver_bridge sends it) and flies the newest
-    cmd_vel: a driver's resend of the old command that arrives first does not pass for the new
-    one, and a tick of an earlier period (a controller whose clock lags) does not release it."""
+    of that period (geometry_msgs/TwistStamped, as driver_bridge sends it) and flies the cmd_vel
+    the tick carries: a cmd_vel on its own topic, which DDS may deliver before or after the tick,
+    does not count, and a tick of an earlier period (a controller whose clock lags) does not
+    release it."""
     rig = make_rig(lockstep=True, hold_until_command=False, lockstep_tick_topic="/uav_landing/bridge_tick",
                    real_time_factor=0.0)
-    tick = rig.probe.create_publisher(TimeMsg, "/uav_landing/bridge_tick", COMMAND_QOS)
+    tick = rig.probe.create_publisher(TwistStamped, "/uav_landing/bridge_tick", COMMAND_QOS)
     assert rig.connected() and rig.spin_until(lambda: tick.get_subscription_count() > 0)
     plant, dt = rig.sim.plant, rig.sim.plant.model_params.dt
     theta_max = rig.sim.limits.euler_angle_max
     rig.spin_until(lambda: False, 0.2)
     assert plant.t == 0.0  # no tick, no time
     for k, (old, new) in enumerate([(0.0, 0.3), (0.3, 0.5), (0.5, -0.2)], start=1):
-        rig.cmd(x=old)  # the resend of the previous period's command
-        rig.cmd(x=new)  # this period's
+        rig.cmd(x=0.9)  # a cmd_vel that no tick carries
         rig.spin_until(lambda: False, 0.05)
         assert plant.t == pytest.approx((k - 1) * dt)  # commands alone do not move it
         if k > 1:
-            tick.publish(_tick_msg((k - 2) * dt))  # the previous period's tick, late
+            tick.publish(_tick_msg((k - 2) * dt, old))  # the previous period's tick, late
             rig.spin_until(lambda: False, 0.1)
             assert plant.t == pytest.approx((k - 1) * dt)
-        tick.publish(_tick_msg((k - 1) * dt))
+        tick.publish(_tick_msg((k - 1) * dt, new))
         assert rig.spin_until(lambda: plant.t > (k - 0.5) * dt)
         rig.spin_until(lambda: False, 0.1)
         assert plant.t == pytest.approx(k * dt)  # one period per tick
         assert plant.u_applied[2] == pytest.approx(new * theta_max)
+    assert rig.sim.n_cmd_vel == 3
+    # a tick that also cut the motors cuts them at its period's start, whichever topic comes first
+    tick.publish(_tick_msg(3 * dt, 0.0, frame="reset"))
+    assert rig.spin_until(lambda: rig.sim.motors_cut)
+    assert rig.spin_until(lambda: plant.motors_off_time is not None)
+    assert plant.motors_off_time == pytest.approx(3 * dt, abs=plant.h + 1e-9)
 
 
 def test_lockstep_hold_releases_at_the_tick_that_issued_the_first_command(make_rig):
@@ -279,7 +289,7 @@ def test_lockstep_hold_releases_at_the_tick_that_issued_the_first_command(make_r
     scenario exactly at its period's start, however far the sim would otherwise have run on."""
     rig = make_rig(lockstep=True, hold_until_command=True, lockstep_tick_topic="/uav_landing/bridge_tick",
                    real_time_factor=0.0)
-    tick = rig.probe.create_publisher(TimeMsg, "/uav_landing/bridge_tick", COMMAND_QOS)
+    tick = rig.probe.create_publisher(TwistStamped, "/uav_landing/bridge_tick", COMMAND_QOS)
     assert rig.connected() and rig.spin_until(lambda: tick.get_subscription_count() > 0)
     plant, n = rig.sim.plant, rig.sim.n_period
     tick.publish(_tick_msg(0.0))  # the controller is up: from the next period's start on, the hold waits
@@ -287,9 +297,13 @@ def test_lockstep_hold_releases_at_the_tick_that_issued_the_first_command(make_r
     i_wait = plant.i
     rig.spin_until(lambda: False, 0.2)
     assert plant.i == i_wait and rig.sim.holding  # waiting, not running on
-    rig.cmd(x=0.3)  # the first real command, sent at the tick of t = i_wait h
+    tick.publish(_tick_msg(plant.t))  # a hover tick: still held, on to the next period
+    assert rig.spin_until(lambda: plant.i == i_wait + n and rig.sim._waiting_tick)
+    assert rig.sim.holding
+    i_wait = plant.i
+    tick.publish(_tick_msg(plant.t, 0.3))  # the first real command, at the tick of t = i_wait h
     assert rig.spin_until(lambda: not rig.sim.holding)
     assert plant.i0 == i_wait and plant.t_scenario == 0.0
-    tick.publish(_tick_msg(plant.t))
+    tick.publish(_tick_msg(plant.t, 0.3))
     assert rig.spin_until(lambda: plant.i >= i_wait + n)
     assert plant.u_applied[2] == pytest.approx(0.3 * rig.sim.limits.euler_angle_max)

@@ -59,7 +59,7 @@ DDS_PROFILE = config_dir() / "dds" / "fastdds_large_shm.xml"
 # controller fell behind the sim during the manoeuvre (the estimates lag, the drone crashed at
 # 3 m/s); at 0.25 they kept up. By default the sim waits at each control period for the
 # controller's tick as the bridge relays it (sim_plant lockstep_tick_topic
-# /uav_landing/bridge_tick, after the tick's cmd_vel), so it never runs ahead of the nodes, and
+# /uav_landing/bridge_tick, which carries the tick's cmd_vel), so it never runs ahead of the nodes, and
 # runs each period at 0.5 of real time, so that the sensors reach the estimators at a pace they
 # keep. benchmarks/bench_graph.py measures the sim speed, each node's CPU and the latencies.
 DEFAULT_RTF = 0.5

@@ -40,7 +40,7 @@ _TABLE: dict[str, tuple[str, str]] = {
     "/uav_landing/plan": ("nav_msgs/msg/Path", RELIABLE),
     "/uav_landing/horizon": ("std_msgs/msg/Int32", RELIABLE),
     "/uav_landing/status": ("std_msgs/msg/String", RELIABLE),
-    "/uav_landing/bridge_tick": ("builtin_interfaces/msg/Time", RELIABLE),
+    "/uav_landing/bridge_tick": ("geometry_msgs/msg/TwistStamped", RELIABLE),
     "/uav_landing/markers": ("visualization_msgs/msg/MarkerArray", RELIABLE),
     "/diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", RELIABLE),
     "/sim/quad_state": ("nav_msgs/msg/Odometry", SENSOR),

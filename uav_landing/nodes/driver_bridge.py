@@ -6,19 +6,21 @@ drone wants a command every 50 ms or less), or hover when the watchdog (on the n
 ``use_sim_time`` holds) has seen nothing valid within command_timeout_s. COMPLETE cuts the motors
 once; ABORT hovers, then lands. Either latches hover until a new manoeuvre (APPROACH or LANDING).
 
-``/uav_landing/bridge_tick`` (builtin_interfaces/Time: the tick's time, the stamp of its
-command) goes out after each controller status, so after the command of that tick has gone out
-as cmd_vel (the controller publishes its command before its status). A lockstep simulator waits
-for the tick of the period it is at (sim_plant ``lockstep_tick_topic``). Waiting for any status
-instead raced the bridge's hop, and a controller whose clock lagged (its executor behind on a
-loaded machine) released the plant with the ticks of earlier periods: it ran up to 0.9 s ahead.
+``/uav_landing/bridge_tick`` goes out after each controller status (the controller publishes
+its command before its status): a geometry_msgs/TwistStamped holding the cmd_vel last sent,
+stamped with the tick's time (the stamp of its command), ``frame_id`` ``reset`` or ``land`` if
+that status also cut the motors or landed, else ``cmd_vel``. A lockstep simulator waits for the
+tick of the period it is at and flies the tick's own command (sim_plant ``lockstep_tick_topic``):
+DDS keeps no order across topics, so a cmd_vel may arrive after the tick sent after it. Waiting
+for any status instead raced the bridge's hop, and a controller whose clock lagged (its executor
+behind on a loaded machine) released the plant with the ticks of earlier periods: it ran up to
+0.9 s ahead.
 """
 
 from __future__ import annotations
 
 import math
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
@@ -56,8 +58,9 @@ class DriverBridge(Node):
         self.land_pub = self.create_publisher(Empty, "/ardrone/land", COMMAND_QOS)
         self.reset_pub = self.create_publisher(Empty, "/ardrone/reset", COMMAND_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
-        self.tick_pub = self.create_publisher(Time, "/uav_landing/bridge_tick", COMMAND_QOS)
-        self._tick_stamp: Time | None = None  # the newest command's stamp: its tick's time
+        self.tick_pub = self.create_publisher(TwistStamped, "/uav_landing/bridge_tick", COMMAND_QOS)
+        self._tick_stamp = None  # the newest command's stamp (builtin_interfaces/Time): its tick's time
+        self._sent = Twist()  # the cmd_vel last sent
         self.create_subscription(TwistStamped, "/uav_landing/command", self._on_command, COMMAND_QOS)
         self.create_subscription(String, "/uav_landing/status", self._on_status, COMMAND_QOS)
         self.create_timer(1.0 / p.rate_hz, self._send)
@@ -86,19 +89,20 @@ class DriverBridge(Node):
 
     def _on_status(self, msg: String) -> None:
         status = msg.data.strip().upper()
+        action = "cmd_vel"
         if status in ("APPROACH", "LANDING"):
             self.latched = None
         elif status in ("COMPLETE", "ABORT") and self.latched is None:
             # Once only: a second reset would toggle the emergency state back.
             self.latched = status
             self._send()  # hover now, before the motors-off or land message
-            if status == "ABORT" or self.params.motors_off == "land":
-                self.land_pub.publish(Empty())
-            else:
-                self.reset_pub.publish(Empty())
-            self.get_logger().info(f"{status}: hover, then {'land' if status == 'ABORT' else self.params.motors_off}")
+            action = "land" if status == "ABORT" or self.params.motors_off == "land" else "reset"
+            (self.land_pub if action == "land" else self.reset_pub).publish(Empty())
+            self.get_logger().info(f"{status}: hover, then {action}")
         if self._tick_stamp is not None:
-            self.tick_pub.publish(self._tick_stamp)
+            tick = TwistStamped()
+            tick.header.stamp, tick.header.frame_id, tick.twist = self._tick_stamp, action, self._sent
+            self.tick_pub.publish(tick)
 
     def _send(self) -> None:
         hover = self.latched is not None or self.watchdog.expired()
@@ -112,6 +116,7 @@ class DriverBridge(Node):
         twist.linear.x, twist.linear.y, twist.linear.z = linear
         twist.angular.x, twist.angular.y, twist.angular.z = angular
         self.cmd_vel_pub.publish(twist)
+        self._sent = twist
         applied = TwistStamped()
         applied.header.stamp = self.get_clock().now().to_msg()
         applied.header.frame_id = "ardrone_base_link"

@@ -14,12 +14,16 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   received while it waits (the newest, if several arrive before the next tick) is the command of
   period k: it is sent with t_issue = t_k and the plant advances to t_(k+1), then waits again.
   ``real_time_factor`` is ignored. With ``lockstep_tick_topic`` (``/uav_landing/bridge_tick``,
-  builtin_interfaces/Time, which driver_bridge sends once per controller tick, after that tick's
-  cmd_vel) the plant instead waits at t_k for the tick of t_k (a tick of an earlier period, from
-  a controller whose clock lags, does not count), then flies the newest cmd_vel received (a driver's
-  periodic resend of the previous command cannot pass for the new one) and advances through
-  the period at ``real_time_factor`` (0: at once), so the estimators see their sensors at the
-  pace they would in free run but the sim never runs ahead of the controller. Once the node
+  geometry_msgs/TwistStamped, which driver_bridge sends once per controller tick: the cmd_vel
+  it sent for that tick, stamped with the tick's time, ``frame_id`` ``reset`` or ``land`` when
+  that tick also cut the motors or landed) the plant instead waits at t_k for the tick of t_k (a
+  tick of an earlier period, from a controller whose clock lags, does not count), then flies the
+  tick's own command, and advances through the period at ``real_time_factor`` (0: at once), so
+  the estimators see their sensors at the pace they would in free run but the sim never runs
+  ahead of the controller. ``/ardrone/cmd_vel`` is then only counted: DDS keeps no order across
+  topics, and a tick taken before its cmd_vel flew the previous period's command (a test caught
+  the tick arriving first). ``/ardrone/reset`` and ``/ardrone/land`` still act on arrival (an
+  operator's emergency cut must), which at a period's start is when the tick would. Once the node
   flies on its own (motors cut, or landing) no command can change the plant, so it runs freely,
   paced as in free run.
 - Hold (``hold_until_command``, default on): until the first ``/ardrone/cmd_vel`` that is not
@@ -27,7 +31,7 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   (:meth:`Plant.hold_step`), as an operator would hold it before starting the landing. Time runs
   freely (paced as in free run) until the first tick on ``lockstep_tick_topic``; from then on
   the hold waits at each period's start for the tick too (the controller ticks in IDLE as well),
-  so the first command releases the drone exactly at the tick that issued it. Released from a
+  so the first command (a tick's that is not hover) releases the drone exactly at its tick. Released from a
   free-running hold, a sim that lagged behind its real-time factor (a slow machine) started the
   scenario a quarter of a second after the controller and the quad estimator had started flying
   it, and the drone hit the platform at 3 m/s. Without a tick for ``HOLD_TICK_TIMEOUT_S`` the
@@ -55,7 +59,6 @@ import math
 import time
 
 import numpy as np
-from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
@@ -123,10 +126,10 @@ class SimPlant(Node):
                         "lockstep_tick_topic on the ticks once they flow", **ro))
         self.declare_parameter("lockstep_tick_topic", "", ParameterDescriptor(
             description="lockstep on the controller's ticks: at each period's start wait for a "
-                        "builtin_interfaces/Time of that period's start on this topic (driver_bridge's "
-                        "/uav_landing/bridge_tick goes out once per controller tick, after its cmd_vel), "
-                        "then fly the newest cmd_vel, advancing at real_time_factor within the period "
-                        "(0: at once). Empty: one period per cmd_vel received", **ro))
+                        "geometry_msgs/TwistStamped stamped with that period's start on this topic "
+                        "(driver_bridge's /uav_landing/bridge_tick: the cmd_vel of each controller tick), "
+                        "then fly its twist, advancing at real_time_factor within the period "
+                        "(0: at once); cmd_vel is then ignored. Empty: one period per cmd_vel received", **ro))
         self.declare_parameter("hold_until_command", True, ParameterDescriptor(
             description="hold the drone on station at the scenario's start (moving with the "
                         "platform) until the first cmd_vel that is not hover", **ro))
@@ -179,6 +182,7 @@ class SimPlant(Node):
         self._budget = 0.0
         self._last_wall: float | None = None
         self.n_commands = 0
+        self.n_cmd_vel = 0  # received while the ticks carry the commands
 
         pub = lambda t, name, q=SENSOR_QOS: self.create_publisher(t, name, q)  # noqa: E731
         self.clock_pub = pub(Clock, "/clock", COMMAND_QOS)
@@ -191,7 +195,7 @@ class SimPlant(Node):
         self.create_subscription(Twist, "/ardrone/cmd_vel", self._on_cmd_vel, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/reset", self._on_reset, COMMAND_QOS)
         if self.lockstep and self.tick_topic:
-            self.create_subscription(TimeMsg, self.tick_topic, self._on_tick_message, COMMAND_QOS)
+            self.create_subscription(TwistStamped, self.tick_topic, self._on_tick_message, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/land", self._on_land, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/takeoff",
                                  lambda _m: self.get_logger().info("takeoff ignored: the scenario starts airborne"), COMMAND_QOS)
@@ -199,32 +203,53 @@ class SimPlant(Node):
         self.create_timer(TICK_S, self._tick)  # the node's clock: wall time (never use_sim_time here)
 
     # -- commands ----------------------------------------------------------------------------
+    @property
+    def _on_ticks(self) -> bool:
+        """Lockstep on the bridge's ticks: the ticks carry the commands."""
+        return self.lockstep and bool(self.tick_topic)
+
     def _on_cmd_vel(self, msg: Twist) -> None:
+        if self._on_ticks:
+            self.n_cmd_vel += 1
+            return
+        self._command(msg, "cmd_vel")
+
+    def _command(self, msg: Twist, source: str) -> bool:
+        """Take a normalised cmd_vel as the drone would; False if it is not finite."""
         fields = (msg.linear.x, msg.linear.y, msg.linear.z, msg.angular.x, msg.angular.y, msg.angular.z)
         if not all(math.isfinite(v) for v in fields):
-            self.warner.warn("non-finite", f"dropped a cmd_vel with non-finite fields {fields}")
-            return
+            self.warner.warn("non-finite", f"dropped a {source} with non-finite fields {fields}")
+            return False
         if self.motors_cut or self.landing or self.outcome is not None:
-            return
+            return True
         u_q = cmd_vel_to_command(fields[0:3], fields[3:6], self.limits)
         released = False
         if self.holding:
             if not any(u_q):
-                return  # hover: still held on station
+                return True  # hover: still held on station
             self.holding, released = False, True
             self.get_logger().info(f"released at t = {self.plant.t:.3f} s: the scenario starts")
         self.n_commands += 1
-        if self.lockstep and self.tick_topic and released:
+        if self._on_ticks and released:
             self.plant.send(np.array(u_q), self.plant.t_scenario)  # flies from the release on
         elif self.lockstep:
             self._pending = u_q
         else:
             self.plant.send(np.array(u_q), self.plant.t_scenario)
+        return True
 
-    def _on_tick_message(self, msg: TimeMsg) -> None:
+    def _on_tick_message(self, msg: TwistStamped) -> None:
         self._ticks_seen = True
-        if self._waiting_tick and msg.sec + msg.nanosec * 1e-9 >= self.plant.t - 0.5 * self.plant.h:
-            self._ticked = True
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if not (self._waiting_tick and stamp >= self.plant.t - 0.5 * self.plant.h):
+            return  # a tick of an earlier period, or one the plant is not waiting for
+        if not self._command(msg.twist, "tick"):
+            return  # not this period's command: keep waiting
+        self._ticked = True
+        if msg.header.frame_id == "reset":
+            self._on_reset(Empty())
+        elif msg.header.frame_id == "land":
+            self._on_land(Empty())
 
     def _on_reset(self, _msg: Empty) -> None:
         if not self.motors_cut and self.outcome is None:
