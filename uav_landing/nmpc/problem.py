@@ -52,8 +52,8 @@ VIEW_RAMP_M = 0.2
 VIEW_FLOOR = 1e-3
 
 
-def weight_vector(w: CostWeights, u_B: Sequence[float], marker_margin_px: float = 0.0,
-                  marker_size_m: float = 0.0) -> np.ndarray:
+def weight_vector(w: CostWeights, u_B: Sequence[float], marker_margin_px: float,
+                  marker_size_m: float) -> np.ndarray:
     """The NLP's weight parameters, in the order the problem reads them."""
     return np.array([*w.Q_A, *w.R_A, w.W_L, w.Q_L_position, w.Q_L_velocity, w.Q_L_alignment,
                      w.Q_L_rate, w.Q_lambda, w.slack_penalty, w.eps_cone, *u_B, w.position_huber_m,

@@ -175,7 +175,7 @@ class SimPlant(Node):
         self._pending: tuple[float, float, float, float] | None = None  # lockstep: command for the waiting period
         self.tick_topic = str(g("lockstep_tick_topic"))
         # lockstep on ticks: at a period's start, its tick not yet seen (so from the start, unless held)
-        self._waiting_tick = self.lockstep and bool(self.tick_topic) and not self.holding
+        self._waiting_tick = self._on_ticks and not self.holding
         self._ticked = False
         self._ticks_seen = False  # the hold is lockstepped once the ticks flow
         self._waiting_since: float | None = None
@@ -194,7 +194,7 @@ class SimPlant(Node):
         self.outcome_pub = pub(String, "/sim/outcome", COMMAND_QOS)
         self.create_subscription(Twist, "/ardrone/cmd_vel", self._on_cmd_vel, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/reset", self._on_reset, COMMAND_QOS)
-        if self.lockstep and self.tick_topic:
+        if self._on_ticks:
             self.create_subscription(TwistStamped, self.tick_topic, self._on_tick_message, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/land", self._on_land, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/takeoff",
@@ -269,13 +269,12 @@ class SimPlant(Node):
         now = time.monotonic()
         elapsed = 0.0 if self._last_wall is None else now - self._last_wall
         self._last_wall = now
-        held_in_step = self.holding and self._ticks_seen and bool(self.tick_topic)
+        held_in_step = self.holding and self._ticks_seen and self._on_ticks
         if self.lockstep and not (self.motors_cut or self.landing) and (held_in_step or not self.holding):
             to_boundary = self.n_period - self.plant.i % self.n_period
             if self.tick_topic:
                 # Wait at each period's start for the controller's tick (as the bridge relays it),
-                # then fly the newest cmd_vel: the bridge's periodic resends of the previous
-                # command may arrive first, the tick's own command always before the relay.
+                # then fly the command it carried (_on_tick_message left it pending).
                 if self.plant.i % self.n_period == 0 and self._waiting_tick:
                     if not self._ticked:
                         self._waiting_since = self._waiting_since or now
