@@ -98,6 +98,42 @@ def test_k_opt_zero_cuts_the_motors_at_t_k_and_ends_the_calls(model_params, sim_
     assert r.metrics()["horizons"] == [4, 4, 4, 0]
 
 
+
+def test_biased_feedback_moves_the_seen_drone_along_the_platform_normal(model_params, sim_params):
+    """What bench_sensitivity.py flies: the controller sees the drone b further from the (tilted,
+    moving) plane and approaching v_b slower; so its lambda_qp is exactly b less than the truth."""
+    from uav_landing.collision import lambda_qp
+    from uav_landing.models import PlatformGeometry
+    from uav_landing.sim.feedback import BiasedFeedback
+
+    b, v_b = 0.012, 0.05
+    s = scenario(quad={"start_relative_m": [-0.6, 0.0, 0.5]}, robot_v=0.3,
+                 ground={"slope_deg": 13.0, "slope_heading_deg": 0.0}, duration_s=0.24)
+    mp = s.model_params(model_params)
+    geometry = PlatformGeometry.from_params(mp.platform)
+    inner = Scripted(lambda self, k: (HOVER, 5))
+    r = run(s, model_params, sim_params, BiasedFeedback(inner, geometry, b, v_b))
+    assert len(inner.calls) == 3 and len(inner.resets) == 1
+    se = mp.superellipsoid
+    for k, (x_seen, x_m, u_m) in enumerate(inner.calls):
+        x_true = r.steps.x_q[40 * k]
+        np.testing.assert_array_equal(x_m, r.steps.x_m[40 * k])  # the robot passes unchanged
+        np.testing.assert_array_equal(u_m, r.periods.u_m[k])
+        P_p, R_p = geometry.pose(x_m)
+        n = R_p[:, 2]
+        np.testing.assert_allclose(x_seen[0:3] - x_true[0:3], b * n, atol=1e-12)
+        np.testing.assert_allclose(x_seen[3:6] - x_true[3:6], v_b * n, atol=1e-12)
+        np.testing.assert_array_equal(x_seen[6:12], x_true[6:12])
+        assert lambda_qp(x_seen, P_p, n, se) == pytest.approx(lambda_qp(x_true, P_p, n, se) - b, abs=1e-12)
+        # the approach speed along the normal it sees is v_b less than the true one
+        V_p, _ = geometry.velocity(x_m)
+        assert -(x_seen[3:6] - V_p) @ n == pytest.approx(-(x_true[3:6] - V_p) @ n - v_b, abs=1e-12)
+    x_seen0 = inner.resets[0][0]
+    np.testing.assert_allclose(x_seen0[0:3] - r.steps.x_q[0][0:3], b * geometry.normal(r.steps.x_m[0]), atol=1e-12)
+    with pytest.raises(ValueError, match="finite"):
+        BiasedFeedback(inner, geometry, float("nan"))
+
+
 def test_a_non_finite_command_is_refused(model_params, sim_params):
     ctrl = Scripted(lambda self, k: ([0.0, float("nan"), 0.0, 0.0] if k == 2 else HOVER, 5))
     with pytest.raises(ValueError, match="controller returned"):
