@@ -262,3 +262,52 @@ def test_altimeter_ranges_wait_for_the_marker_to_leave_the_image(setup, params, 
     # without the platform's size the filter cannot tell what is below: ranges are not fused
     blind = PlatformUKF(geometry, camera, params, s, t0=0.0)
     assert not blind.update_range(0.2, r, x_q)
+
+
+def _quad_trajectory(t):
+    """A drone at constant velocity and constant Euler rates: x_q(t) in closed form."""
+    from uav_landing.geometry import E_inv
+
+    euler = np.array([0.05, -0.3, 3.1]) + np.array([0.2, -0.5, 0.8]) * t
+    x = np.zeros(12)
+    x[0:3] = np.array([1.0, -0.5, 0.9]) + np.array([2.0, 0.3, -0.4]) * t
+    x[3:6] = [2.0, 0.3, -0.4]
+    x[6:9] = wrap(euler)
+    # body rates that give exactly those Euler rates at t
+    x[9:12] = np.linalg.solve(np.asarray(E_inv(x[6:9]), dtype=float), [0.2, -0.5, 0.8])
+    return x
+
+
+def test_quad_state_at_a_stamp_between_or_after_the_published_ones():
+    """What platform_estimator pairs a marker pose with: UKF 1 publishes every 20 ms, the camera
+    runs at 30 Hz. Between two states the pairing is the state at the image's own stamp (exact for
+    constant velocity and Euler rates), also across yaw = pi and whatever the arrival order; after
+    the newest one, that state carried forward with its velocity and rates (first order)."""
+    from uav_landing.estimation.quad_history import QuadHistory
+
+    h = QuadHistory(maxlen=10)
+    stamps = [0.02 * k for k in range(12)]
+    for t in stamps[::2] + stamps[1::2]:  # out of order
+        h.add(t, _quad_trajectory(t), np.eye(12) * (1.0 + t))
+    assert len(h) == 10  # the oldest two went
+    assert h.at(0.01, 0.2) is not None and h.at(-0.2, 0.1) is None  # 0.01: carried back from 0.04
+    for t in (0.0433, 0.1, 0.1667, 0.2):  # yaw passes pi near t = 0.05
+        x, P = h.at(t, 0.05)
+        truth = _quad_trajectory(t)
+        np.testing.assert_allclose(x[0:6], truth[0:6], atol=1e-12)
+        np.testing.assert_allclose(wrap(x[6:9] - truth[6:9]), 0.0, atol=1e-3)  # linear between 20 ms
+        nearest = min(stamps[2:], key=lambda s: abs(s - t))
+        np.testing.assert_array_equal(P, np.eye(12) * (1.0 + nearest))
+    # 7 ms past the newest state (the image arrived first): position exact, angles to first order
+    x, _ = h.at(0.227, 0.05)
+    truth = _quad_trajectory(0.227)
+    np.testing.assert_allclose(x[0:3], truth[0:3], atol=1e-12)
+    np.testing.assert_allclose(wrap(x[6:9] - truth[6:9]), 0.0, atol=1e-4)
+    # the nearest state alone (what the node did before) is 7 ms of motion off: 1.4 cm here
+    assert np.linalg.norm(_quad_trajectory(0.22)[0:3] - truth[0:3]) > 0.014
+    # a stamp given twice keeps the newer estimate
+    h.add(0.22, _quad_trajectory(0.3), np.eye(12))
+    np.testing.assert_allclose(h.at(0.22, 0.05)[0][0:3], _quad_trajectory(0.3)[0:3])
+    assert h.at(0.5, 0.1) is None
+    with pytest.raises(ValueError):
+        QuadHistory(0)

@@ -8,10 +8,11 @@ gating (stale / NaN / numerically rejected updates) live there.
   ``use_marker_covariance: false``, ``/uav_landing/marker_pose`` (PoseStamped, the configured
   ``ukf.marker_*_std``). Both are C_p in the camera optical frame, stamped with the image time.
 - Quadrotor state: ``/uav_landing/quad_state`` (Odometry, pose in ``odom``, twist in the body
-  frame). The last ``QUAD_BUFFER`` states are kept and each marker pose is paired with the one
-  nearest to the image stamp (ideally it would be the quad state *at* the image stamp; at 100 Hz
-  the nearest one is within 5 ms of it). A marker pose without a quad state within
-  ``max_quad_state_gap_s`` of its stamp is dropped.
+  frame). The last ``QUAD_BUFFER`` states are kept, and each marker pose (and altimeter range) is
+  paired with the quad state at its stamp: interpolated between the states either side of it, or
+  carried from the nearest one with its velocity and rates
+  (:class:`uav_landing.estimation.quad_history.QuadHistory`). A marker pose without a quad state
+  within ``max_quad_state_gap_s`` of its stamp is dropped.
 - Altimeter: ``/ardrone/altitude`` (Range, the range along world -z to whatever is below). A
   range is fused once the marker is out of view, when the estimate puts the platform under the
   drone and the range passes the filter's gate (``PlatformUKF.update_range``): the height above
@@ -35,7 +36,6 @@ Malformed inputs (NaN / inf, a zero-norm quaternion, a zero stamp or one more th
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -47,6 +47,7 @@ from rclpy.time import Time
 from sensor_msgs.msg import Range
 
 from uav_landing.estimation import PlatformUKF
+from uav_landing.estimation.quad_history import QuadHistory
 from uav_landing.geometry import E_inv, R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, PlatformGeometry
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
@@ -91,7 +92,7 @@ class PlatformEstimatorNode(Node):
         self.ukf: PlatformUKF | None = None
         self._build_models()
         self.ranges = 0
-        self._quad: deque[tuple[float, np.ndarray, np.ndarray]] = deque(maxlen=QUAD_BUFFER)
+        self._quad = QuadHistory(QUAD_BUFFER)
         self.markers = 0
         self.rejected: dict[str, int] = {}  # by the node (malformed, no quad state), before the filter
         self._last_marker: Time | None = None
@@ -172,16 +173,11 @@ class PlatformEstimatorNode(Node):
         if not (np.all(np.isfinite(x_q)) and np.all(np.isfinite(P_q))):
             self._reject("quad_state.nan", "dropped a quad state with a NaN or infinite field")
             return
-        self._quad.append((t, x_q, P_q))
+        self._quad.add(t, x_q, P_q)
 
     def _quad_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """The buffered quad state nearest to t, if within max_quad_state_gap_s."""
-        if not self._quad:
-            return None
-        tq, x_q, P_q = min(self._quad, key=lambda e: abs(e[0] - t))
-        if abs(tq - t) > float(self.get_parameter("max_quad_state_gap_s").value):
-            return None
-        return x_q, P_q
+        """The quad state at t, if one was buffered within max_quad_state_gap_s of it."""
+        return self._quad.at(t, float(self.get_parameter("max_quad_state_gap_s").value))
 
     def _on_marker_cov(self, msg: PoseWithCovarianceStamped) -> None:
         self._fuse(msg.header, msg.pose.pose, np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6))
