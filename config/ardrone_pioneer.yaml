@@ -90,6 +90,12 @@ nmpc_controller:
         K_max: 10
         K_init: 10
         search_radius: 1
+        # Time from a period's start to its command acting on the drone. 0 for sim_plant in
+        # lockstep (it flies each tick's command from the tick on); through free-running nodes a
+        # command reached the simulated drone 6-24 ms late on two cores, and over the drone's WiFi
+        # expect tens of ms: set it, or the flare comes late (10 ms unaccounted for: 0.43 m/s at
+        # contact instead of 0.15 on paper.yaml; 30 ms: a crash).
+        command_latency_s: 0.0
       weights:
         # Started from the prototype's weights (DESIGN.md section 5) and tuned in the closed loop
         # with the mismatched plant (~150 variants). Q_A over [P_q - P_target (3), V_q (3), euler_q (3),

@@ -84,3 +84,36 @@ def test_marker_in_view_yaml_keeps_the_marker_until_the_final_steps(mpc_params):
     assert m["touchdown_time_s"] <= 2.5 and m["position_error_m"] <= 0.04
     assert m["input_bound_max"] <= 1.0 + 1e-9 and m["min_clearance_m"] >= -0.005
     assert m["velocity_error_mps"] <= 0.5 and m["attitude_error_deg"] <= 10.0
+
+
+@pytest.mark.slow
+def test_a_command_latency_is_flown_out_when_the_controller_knows_it(mpc_params):
+    """40 ms from a period's start to its command acting (a drone over WiFi): unaccounted for, the
+    flare comes late and the paper scenario lands far harder than the paper's figures (measured:
+    0.43 m/s at 10 ms, a crash at 30 ms); with mpc.horizon.command_latency_s set to it, each plan
+    starts where the drone will be when its first command acts, and the figures hold."""
+    import dataclasses
+
+    import yaml
+
+    from uav_landing.sim.scenario import parse_scenario
+
+    doc = yaml.safe_load((scenarios_dir() / "paper.yaml").read_text())
+    doc["disturbances"]["latency_s"] = 0.04
+    scenario = parse_scenario(doc, "paper, 40 ms command latency")
+    base = load_model_params(CONFIG / "ardrone_pioneer.yaml")
+    sim = load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"])
+    model = scenario.model_params(base)
+
+    def fly(latency_s):
+        mpc = dataclasses.replace(mpc_params, horizon=dataclasses.replace(mpc_params.horizon,
+                                                                          command_latency_s=latency_s))
+        return run(scenario, model, sim, NmpcController(model, mpc)).metrics()
+
+    blind = fly(0.0)
+    assert not blind["landed"] or blind["velocity_error_mps"] > 0.4
+    m = fly(0.04)
+    assert m["landed"], m.get("crash_reason")
+    assert m["touchdown_time_s"] <= 2.5 and m["position_error_m"] <= 0.04
+    assert m["velocity_error_mps"] <= 0.2 and m["attitude_error_deg"] <= 3.0
+    assert m["input_bound_max"] <= 1.0 + 1e-9 and m["min_clearance_m"] >= -0.005

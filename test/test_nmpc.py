@@ -295,3 +295,38 @@ def test_solving_the_candidates_on_threads_gives_the_same_plans(model_params, mp
     for a, b in zip(outputs[1], outputs[2]):
         assert a.candidates == b.candidates and a.K_opt == b.K_opt
         np.testing.assert_array_equal(a.u_q, b.u_q)
+
+
+def test_with_a_command_latency_the_plan_starts_where_the_first_command_acts(model_params, mpc_params):
+    """command_latency_s = tau: the command of the last period flies for tau more, so x_q(0) of
+    the plan is the measured state carried tau ahead under it (checked against a fine RK4 of the
+    model), and the command just sent becomes that last command for the next period."""
+    tau = 0.03
+    mpc = dataclasses.replace(mpc_params, horizon=dataclasses.replace(mpc_params.horizon, command_latency_s=tau))
+    ctrl = NmpcController(model_params, mpc)
+    x_q, x_m, u_m = paper_like_start(ctrl, behind=1.0, above=0.3)
+    ctrl.reset(x_q, x_m, u_m, np.zeros(4))
+    u_prev, u_sent = np.array([-0.3, 0.1, 0.2, 0.5]), np.array([0.2, -0.1, -0.3, 0.0])
+    ctrl.u_previous, ctrl.u_applied = u_prev.copy(), u_sent.copy()  # as the node sets them at a tick
+    out = ctrl.step(x_q, x_m, u_m)
+    fine = QuadrotorModel(ctrl.model.quadrotor, ctrl.model.low_level).step(x_q, u_prev, dt=tau, integrator="rk4",
+                                                                          substeps=60)
+    np.testing.assert_allclose(out.plan[0], fine, atol=1e-6)
+    assert not np.allclose(out.plan[0], x_q, atol=1e-3)  # the drone moves 3 cm in those 30 ms
+    np.testing.assert_array_equal(ctrl.u_previous, u_sent)
+    np.testing.assert_array_equal(ctrl.u_applied, out.u_q)
+    ctrl.close()
+    # tau = 0: the plan starts at the measured state
+    ctrl0 = NmpcController(model_params, mpc_params)
+    ctrl0.reset(x_q, x_m, u_m, np.zeros(4))
+    np.testing.assert_array_equal(ctrl0.step(x_q, x_m, u_m).plan[0], x_q)
+
+
+def test_a_command_latency_of_a_whole_period_is_refused(model_params, mpc_params, controller):
+    late = dataclasses.replace(mpc_params, horizon=dataclasses.replace(mpc_params.horizon,
+                                                                       command_latency_s=model_params.dt))
+    with pytest.raises(ValueError, match="command_latency_s.* shorter than the control period model.dt"):
+        NmpcController(model_params, late)
+    with pytest.raises(ValueError, match="command_latency_s"):
+        controller.retune(late, model_params.input_bounds)
+    assert controller.mpc.horizon.command_latency_s == 0.0  # the refused value did not stick

@@ -141,6 +141,9 @@ class HorizonParams:
     K_max: int = spec("steps", 1, 50, "largest prediction horizon K_max (9g)")
     K_init: int = spec("steps", 1, 50, "initial guess of K_opt, K_mean's start value")
     search_radius: int = spec("steps", 0, 10, "r: candidates are K_mean - r .. K_mean + r")
+    command_latency_s: float = spec("s", 0.0, 0.5, "time from a control period's start to its command acting on the "
+                                    "drone (bridge, radio, firmware); each plan starts from the state predicted that "
+                                    "far ahead under the command still flying; shorter than model.dt")
 
     def cross_check(self, prefix: str) -> list[str]:
         if self.K_init > self.K_max:

@@ -22,12 +22,21 @@ from typing import Iterable
 import numpy as np
 
 from uav_landing.control import ControlOutput
-from uav_landing.models import PlatformGeometry
+from uav_landing.models import MobileRobotModel, PlatformGeometry
 from uav_landing.nmpc.jit import cache_dir
 from uav_landing.nmpc.problem import CostTerms, InnerSolution, InnerSolver, compile_solver, predict_platform
-from uav_landing.params import InputBounds, ModelParams, MpcParams, load_model_params, load_mpc_params
+from uav_landing.params import (InputBounds, ModelParams, MpcParams, ParameterError, load_model_params,
+                                load_mpc_params)
 
 HOVER = np.zeros(4)
+
+
+def latency_problem(command_latency_s: float, dt: float) -> str | None:
+    """Why a command latency cannot be flown out, or None: it must end within its period."""
+    if command_latency_s < dt:
+        return None
+    return (f"parameter 'mpc.horizon.command_latency_s': {command_latency_s:g} s must be shorter than "
+            f"the control period model.dt = {dt:g} s")
 
 
 @dataclass
@@ -50,6 +59,7 @@ class NmpcController:
         self.model = model
         self.mpc = mpc
         self.dt = model.dt
+        self._check_latency(mpc)
         self.backend = backend or mpc.solver.backend
         self.terms = CostTerms(model, mpc)
         self.geometry = PlatformGeometry.from_params(model.platform)
@@ -66,6 +76,8 @@ class NmpcController:
         self._pool = ThreadPoolExecutor(mpc.solver.threads, "nmpc") if mpc.solver.threads > 1 else None
         self.K_mean = mpc.horizon.K_init
         self.u_applied = HOVER.copy()
+        # The command that flies until u_applied takes effect, command_latency_s into a period.
+        self.u_previous = HOVER.copy()
         self.plan: _Plan | None = None
         self.failures = 0
         self.done = False
@@ -90,6 +102,7 @@ class NmpcController:
         changed = [name for name, (new, old) in fixed.items() if new != old]
         if changed:
             raise ValueError(f"built into the solvers, cannot change while running: {', '.join(changed)}")
+        self._check_latency(mpc)
         self.model = dataclasses.replace(self.model, input_bounds=input_bounds)
         self.mpc = mpc
         self.terms.model, self.terms.mpc = self.model, mpc  # the NLPs read both at every solve
@@ -121,6 +134,7 @@ class NmpcController:
         """Start a manoeuvre: a cold solve at K_init (many iterations, before the flight)."""
         self.K_mean = self.mpc.horizon.K_init
         self.u_applied = self._clip(np.asarray(u_applied, dtype=float))
+        self.u_previous = self.u_applied.copy()
         self.plan = None
         self.failures = 0
         self.done = False
@@ -141,6 +155,7 @@ class NmpcController:
         if not self._finite(x_q, x_m, u_m):
             return self._fallback("refused: non-finite state or platform input", t0)
         x_q, x_m, u_m = (np.asarray(a, dtype=float) for a in (x_q, x_m, u_m))
+        x_q, x_m = self._at_command_time(x_q, x_m, u_m)
         K_max = self.mpc.horizon.K_max
         pred = predict_platform(x_m, u_m, self.geometry, self.dt, K_max, self.c_land)
         d_init = self._d_init(x_q, pred)
@@ -176,11 +191,31 @@ class NmpcController:
                                  best.cost, best.X, candidates)
         # u_q(1) of the plan; a K = 1 plan has none and holds u_q(0) for its last period
         u_next = self._clip(best.U[1] if best.K >= 2 else best.U[0])
-        self.u_applied = u_next
+        self.u_previous, self.u_applied = self.u_applied, u_next
         return ControlOutput(u_next, best.K, "ok", self._ms(t0), best.iterations, total_iterations,
                              best.cost, best.X, candidates)
 
     # -- helpers ---------------------------------------------------------------------------
+    def _check_latency(self, mpc: MpcParams) -> None:
+        problem = latency_problem(mpc.horizon.command_latency_s, self.dt)
+        if problem:
+            raise ParameterError(problem)
+
+    def _at_command_time(self, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The state when u_applied starts to act: command_latency_s on, under u_previous.
+
+        A plan assumes u_q(0) acts from x_q(0) on. Measured, a command reached the simulated drone
+        6-24 ms after its tick through free-running ROS nodes, and 10 ms of it unaccounted for
+        lands the paper's scenario at 0.43 m/s instead of 0.15 (30 ms: a crash): the flare comes
+        late. So the plan starts where the drone will be when its first command arrives.
+        """
+        tau = self.mpc.horizon.command_latency_s
+        if tau <= 0.0:
+            return x_q, x_m
+        x_q = np.asarray(self.terms.quad.step(x_q, self.u_previous, dt=tau, integrator="rk4",
+                                              substeps=max(1, int(np.ceil(tau / 0.01)))), dtype=float)
+        return x_q.reshape(-1), MobileRobotModel.step(x_m, u_m, tau)
+
     def _candidates(self) -> list[int]:
         r, K_max = self.mpc.horizon.search_radius, self.mpc.horizon.K_max
         return [K for K in range(self.K_mean - r, self.K_mean + r + 1) if 0 <= K <= K_max]
@@ -201,12 +236,12 @@ class NmpcController:
             self.plan = self.plan.shifted()
             if self.plan.K >= 2:
                 u_next = self._clip(self.plan.U[1])
-                self.u_applied = u_next
+                self.u_previous, self.u_applied = self.u_applied, u_next
                 # a fallback never ends the manoeuvre: it keeps at least one step to go
                 return ControlOutput(u_next, max(self.plan.K, 1), f"{why}; flying the shifted plan",
                                      self._ms(t0), plan=self.plan.X, candidates=candidates or {})
         self.plan = None
-        self.u_applied = HOVER.copy()
+        self.u_previous, self.u_applied = self.u_applied, HOVER.copy()
         self.K_mean = self.mpc.horizon.K_init
         return ControlOutput(HOVER.copy(), max(self.K_mean, 1), f"hover: {why}", self._ms(t0),
                              candidates=candidates or {})

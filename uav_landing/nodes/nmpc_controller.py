@@ -38,7 +38,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
@@ -47,6 +47,7 @@ from visualization_msgs.msg import MarkerArray
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
+from uav_landing.nmpc.controller import latency_problem
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range,
                                       read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.nodes.rviz import LandingMarkers
@@ -112,6 +113,7 @@ class NmpcControllerNode(Node):
                         "through the marker loss with it (0.05 m/s off is 5 cm at touchdown). The estimate starts at "
                         "0.5 m/s and settles near 0.05 within about 1.5 s of marker poses"))
         self.input_std = (math.inf, math.inf)
+        self.add_on_set_parameters_callback(self._refuse_late_commands)
         self.controller = NmpcController(self.model, self.mpc)
         self.quad_model = QuadrotorModel.from_params(self.model)
         self.K_max = self.mpc.horizon.K_max
@@ -141,6 +143,15 @@ class NmpcControllerNode(Node):
         self.create_service(Trigger, "~/abort", self._on_abort)
         self.create_timer(self.model.dt, self._tick)
         self.add_post_set_parameters_callback(self._on_params_set)
+
+    def _refuse_late_commands(self, params) -> SetParametersResult:
+        # model.dt is read-only, so the schema's own check of each group cannot see this pair
+        for p in params:
+            if p.name == "mpc.horizon.command_latency_s":
+                problem = latency_problem(float(p.value), self.model.dt)
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
 
     def _on_params_set(self, params) -> None:
         if not any(p.name.startswith(("mpc.", "model.input_bounds.")) for p in params):
@@ -249,8 +260,9 @@ class NmpcControllerNode(Node):
         cmd.header.stamp, cmd.header.frame_id = stamp, "ardrone_base_link"
         cmd.twist.linear.z, cmd.twist.angular.x, cmd.twist.angular.y, cmd.twist.angular.z = (float(v) for v in u)
         self.cmd_pub.publish(cmd)
+        # what flew until now, and what the drone flies from mpc.horizon.command_latency_s on
+        self.controller.u_previous, self.controller.u_applied = self.sent.copy(), np.array(u, dtype=float)
         self.sent = np.array(u, dtype=float)
-        self.controller.u_applied = self.sent.copy()  # what the drone flies from now on
         out = None
         self.pending = None
         if flying:
