@@ -3,7 +3,8 @@
 - Parameters: ``model.*`` (ModelParams) and ``mpc.*`` (MpcParams), defaults from the installed
   ardrone_pioneer.yaml; one NmpcController is built from them at start-up. Live, from the next
   period on (``ros2 param set``, validated against the schema's ranges): ``mpc.weights.*``,
-  ``model.input_bounds.{zdot,phi,theta,r}_B`` and ``mpc.horizon.search_radius``; the rest is
+  ``model.input_bounds.{zdot,phi,theta,r}_B``, ``mpc.horizon.search_radius`` and
+  ``mpc.horizon.command_latency_s`` (refused unless shorter than ``model.dt``); the rest is
   read-only (built into the solvers, or the model the estimators share). ``stale_timeout_s``
   (read at every tick).
 - Inputs, all SENSOR_QOS (best effort: matches a reliable or best-effort publisher, only the
@@ -23,6 +24,8 @@
   predicted to the tick (the quad with the command that flew since the last tick, the robot
   with its u_m) with that command fixed as u_q(0) (9d), and keeps the new u_q(1) for the next
   tick. So the solve time never delays a command, and a command never flies a period early.
+  Where commands take ``mpc.horizon.command_latency_s`` to act, the plan starts that much later,
+  from the state the previous command carries the drone to.
 - An estimate older than ``stale_timeout_s`` (header stamp vs node clock) or missing: hover, the
   reason in /diagnostics (and a throttled warning in flight); the state is kept, so the flight
   resumes once the estimates are fresh again. ~/start is refused until all are fresh and the
