@@ -83,7 +83,8 @@ def test_bad_input_exits_2(tmp_path):
 
 @pytest.mark.slow
 def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(tmp_path):
-    out = tmp_path / "run.json"
+    # the JSON goes into the --out directory that the run creates, as in make demo on a fresh clone
+    out = tmp_path / "flight" / "run.json"
     proc = subprocess.run([*STACK, "--scenario", str(PAPER), "--params", str(_no_jit(tmp_path)),
                            "--json", str(out), "--timeout", "90", "--out", str(tmp_path / "flight")],
                           capture_output=True, text=True, timeout=150)

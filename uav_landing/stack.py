@@ -441,7 +441,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from uav_landing.sim.scenario import ScenarioError, load_scenario
 
     for path in (args.json, args.write_params):
-        if path is not None and not path.resolve().parent.is_dir():
+        if path is None:
+            continue
+        # --out is created before the flight, so the JSON may go straight into it
+        made = path is args.json and args.out is not None and path.resolve().parent == args.out.resolve()
+        if not made and not path.resolve().parent.is_dir():
             return _error(f"cannot write {path}: no such directory")
     if args.timeout <= 0:
         return _error("--timeout must be positive")
