@@ -160,7 +160,7 @@ nmpc_controller:
         cold_max_iter: 500
         max_failures: 3
         lambda_eps: 0.001
-        # Compile the solvers to C once (about 90 s for K = 2..10 on two cores, cached under
+        # Compile the solvers to C once (90 s to 3.5 min for K = 2..10 on two cores, cached under
         # ~/.cache/uav_landing, keyed by the formulation): 2-3x faster periods.
         jit: true
         # The period's candidates (K_mean - 1 .. K_mean + 1) solved on two threads at once: the

@@ -93,9 +93,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="record only these topics (names of the graph's, e.g. /ardrone/imu /sim/outcome); "
                         "the summary and the report still see every topic they read")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage (default mcap)")
-    p.add_argument("--timeout", type=float, default=420.0, metavar="S",
-                   help="wall-clock limit of the whole run (default 420 s: the first run compiles the "
-                        "solvers, about 90 s on 2 cores)")
+    p.add_argument("--timeout", type=float, default=1200.0, metavar="S",
+                   help="wall-clock limit of the whole run (default 1200 s: the first run compiles the "
+                        "solvers, 90 s to 3.5 min on 2 cores)")
     return p
 
 
@@ -355,7 +355,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
         for name in NODES:
             procs.start(name)
         client = node.create_client(Trigger, "/nmpc_controller/start")
-        spin_until(client.service_is_ready, "/nmpc_controller/start", min(deadline, time.monotonic() + 300.0))
+        spin_until(client.service_is_ready, "/nmpc_controller/start", min(deadline, time.monotonic() + 900.0))
         info["nodes_ready_s"] = time.monotonic() - t0
         procs.start(PLANT)
         info["pids"] = {n: p.pid for n, p in procs.procs.items()}
