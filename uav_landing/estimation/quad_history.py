@@ -17,14 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from uav_landing.estimation.timed_ukf import wrap
 from uav_landing.geometry import euler_rates
 
 EULER = slice(6, 9)
-
-
-def _unwrapped(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """b's Euler angles moved by multiples of 2 pi to lie within pi of a's."""
-    return a + (b - a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 class QuadHistory:
@@ -71,7 +67,7 @@ class QuadHistory:
         if 0 < i < len(self._t) and self._t[i] - self._t[i - 1] <= max_gap_s:
             t0, t1 = self._t[i - 1], self._t[i]
             x0, x1 = self._x[i - 1], self._x[i].copy()
-            x1[EULER] = _unwrapped(x0[EULER], x1[EULER])
+            x1[EULER] = x0[EULER] + wrap(x1[EULER] - x0[EULER])  # the short way round
             w = (t - t0) / (t1 - t0)
             return (1.0 - w) * x0 + w * x1, P
         x = self._x[near].copy()
