@@ -17,6 +17,9 @@ $(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
 	@# setup.cfg puts executables in lib/uav_landing, where `ros2 run` looks; link them
 	@# into the venv's bin/ too, so that they are on PATH once the venv is active.
 	@for exe in $(VENV)/lib/uav_landing/*; do ln -sf "../lib/uav_landing/$${exe##*/}" $(VENV)/bin/; done
+	@# fatrop's linear algebra: BLASFEO's AVX2 build where the CPU runs it, in place of the wheel's
+	@# portable one (uav_landing/nmpc/blasfeo.py); if that fails, casadi's build stays and works.
+	-$(PY) -m uav_landing.nmpc.blasfeo --install
 	@touch $(STAMP)
 
 test: $(STAMP)

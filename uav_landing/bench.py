@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from uav_landing.control import ControlOutput
-from uav_landing.nmpc import NmpcController
+from uav_landing.nmpc import NmpcController, blasfeo
 from uav_landing.params import config_dir, load_model_params, load_mpc_params, load_sim_params
 from uav_landing.sim.closed_loop import run
 from uav_landing.sim.scenario import load_scenario
@@ -89,10 +89,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows.append((backend, ms, its, float(np.median(reset_ms)), build_s, metrics))
 
     ref = next((np.median(r[1]) for r in rows if r[0] == "ipopt"), None)
+    try:
+        linalg = f", {blasfeo.describe()}"
+    except (blasfeo.BlasfeoError, OSError):
+        linalg = ""
     jit = "interpreted" if args.no_jit or not mpc.solver.jit else "compiled (cached)"
     print(f"scenario {scenario.name}: {len(rows[0][1])} control periods ({args.repeat} flights), candidates K_mean +- "
           f"{mpc.horizon.search_radius}, K_max {mpc.horizon.K_max}, {jit}, "
-          f"{mpc.constraints.input_constraint} input bound, {mpc.solver.threads} solver thread(s)")
+          f"{mpc.constraints.input_constraint} input bound, {mpc.solver.threads} solver thread(s){linalg}")
     header = (f"{'backend':8s} {'median':>7s} {'p95':>7s} {'max':>7s}  {'iter/period':>11s}  "
               f"{'cold solve':>10s}  {'build':>6s}  {'outcome':18s} {'vs ipopt':>8s}")
     print(header)
