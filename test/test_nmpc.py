@@ -89,13 +89,13 @@ def test_next_period_is_warm_started_from_the_shifted_plan(controller, monkeypat
     first = controller.step(x_q, x_m, u_m)
     plan_U = controller.plan.U.copy()
     guesses = {}
-    original = InnerSolver.solve
+    original = InnerSolver.prepare
 
     def spy(self, x_q0, u_q0, pred, d_init, V_guess, max_iter=None):
         guesses[self.K] = (u_q0.copy(), V_guess.copy())
         return original(self, x_q0, u_q0, pred, d_init, V_guess, max_iter)
 
-    monkeypatch.setattr(InnerSolver, "solve", spy)
+    monkeypatch.setattr(InnerSolver, "prepare", spy)
     x_next = QuadrotorModel.from_params(controller.model).step(x_q, np.zeros(4))
     controller.step(x_next, MobileRobotModel.step(x_m, u_m, controller.dt), u_m)
     for K, (u0, V) in guesses.items():
@@ -124,7 +124,7 @@ def test_a_failed_period_flies_the_shifted_plan_then_hovers(controller, monkeypa
     controller.reset(x_q, x_m, u_m, np.zeros(4))
     controller.step(x_q, x_m, u_m)
     plan_U = controller.plan.U.copy()
-    monkeypatch.setattr(InnerSolver, "solve", lambda self, *a, **k: InnerSolution(
+    monkeypatch.setattr(InnerSolver, "finish", lambda self, job: InnerSolution(
         self.K, np.zeros((self.K + 1, 12)), np.zeros((self.K, 4)), np.inf, 30, False, "failed"))
     out = controller.step(x_q, x_m, u_m)
     assert out.status.startswith("fallback") and "shifted plan" in out.status
@@ -141,7 +141,7 @@ def test_non_finite_inputs_never_reach_the_solver_or_the_drone(controller, monke
     controller.reset(x_q, x_m, u_m, np.zeros(4))
     controller.step(x_q, x_m, u_m)
     called = []
-    monkeypatch.setattr(InnerSolver, "solve", lambda self, *a, **k: called.append(self.K))
+    monkeypatch.setattr(InnerSolver, "prepare", lambda self, *a, **k: called.append(self.K))
     args = {"x_q": x_q.copy(), "x_m": x_m.copy(), "u_m": u_m.copy()}
     args[field][index] = np.nan
     out = controller.step(**args)

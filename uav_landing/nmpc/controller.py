@@ -165,16 +165,22 @@ class NmpcController:
         Ks = self._candidates()
         guesses = {K: self._guess(K) for K in Ks if K >= 2}
 
-        def solve(K: int) -> InnerSolution:
-            if K <= 1:
-                J, X = self.terms.rollout_cost(K, x_q, self.u_applied, pred, d_init)
-                return InnerSolution(K, X, np.tile(self.u_applied, (K, 1)), J, 0, np.isfinite(J), "roll-out")
-            return self.solvers[K].solve(x_q, self.u_applied, pred, d_init, guesses[K])
+        def roll_out(K: int) -> InnerSolution:  # K = 0, 1: nothing to solve
+            J, X = self.terms.rollout_cost(K, x_q, self.u_applied, pred, d_init)
+            return InnerSolution(K, X, np.tile(self.u_applied, (K, 1)), J, 0, np.isfinite(J), "roll-out")
 
-        if self._pool is not None and len(guesses) > 1:
-            solutions = list(self._pool.map(solve, Ks))
+        # Only the solver calls go to the threads: the Python around them would hold the
+        # interpreter's lock while the other thread waits for it between its CasADi calls.
+        jobs = {K: self.solvers[K].prepare(x_q, self.u_applied, pred, d_init, guesses[K]) for K in guesses}
+        if self._pool is not None and len(jobs) > 1:
+            # longest first: with three candidates on two threads, the shortest then follows
+            # whichever of the two long ones ends first
+            by_length = sorted(jobs, reverse=True)
+            list(self._pool.map(lambda K: self.solvers[K].run(jobs[K]), by_length))
         else:
-            solutions = [solve(K) for K in Ks]
+            for K in jobs:
+                self.solvers[K].run(jobs[K])
+        solutions = [self.solvers[K].finish(jobs[K]) if K in jobs else roll_out(K) for K in Ks]
         for K, sol in zip(Ks, solutions):  # in candidate order, so that ties go the same way
             candidates[K] = sol.cost if sol.usable else np.inf
             total_iterations += sol.iterations

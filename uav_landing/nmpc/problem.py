@@ -20,6 +20,7 @@ numerically before the solve and enters as parameters, stage by stage.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -215,6 +216,24 @@ class CostTerms:
         P = pred.table[ks].T
         return np.asarray(self._rollouts["g_c", len(ks)](X.T, P)).ravel()
 
+    def rollout_clearance_function(self, K: int) -> ca.Function:
+        """(x_q0, U (4, K), stage parameters of k = 2..K) -> (x_q(0..K), g_c(x_q(2..K))), built once per K."""
+        key = ("rollout_clearance", K)
+        if key not in self._rollouts:
+            x0 = ca.SX.sym("x0", NX)
+            Us = ca.SX.sym("U", NU, K)
+            P = ca.SX.sym("P", NP_STAGE, K - 1)
+            X = self.f_z.mapaccum(K)(x0, Us)
+            lam = self.g_c.map(K - 1)(X[:, 1:], P)
+            self._rollouts[key] = ca.Function("rollout_clearance", [x0, Us, P], [ca.horzcat(x0, X), lam])
+        return self._rollouts[key]
+
+    def rollout_clearance(self, x_q0: np.ndarray, U: np.ndarray, pred: PlatformPrediction) -> tuple[np.ndarray, np.ndarray]:
+        """x_q(0..K) under U (K, 4) and g_c(x_q(k)) for k = 2..K, in one CasADi call."""
+        K = len(U)
+        X, lam = self.rollout_clearance_function(K)(x_q0, np.asarray(U).T, pred.table[2:K + 1].T)
+        return X.full().T, lam.full().ravel()
+
     def rollout_cost(self, K: int, x_q0: np.ndarray, u_q0: np.ndarray, pred: PlatformPrediction,
                      d_init: float) -> tuple[float, np.ndarray]:
         """J for K = 0 or 1, where no input is free: x_q(1) = f_q(x_q0, u_q0) is all there is."""
@@ -329,6 +348,8 @@ class InnerSolver:
             sizes += [NZ, c[k].shape[0]]
         sizes += [NZ, s_K.shape[0]]
         self._offsets = np.concatenate([[0], np.cumsum(sizes)])
+        self._index()
+        terms.rollout_clearance_function(K)  # built here, not in the first period of a flight
         self._nlp, self._equality, self._jit = nlp, equality, jit
         self.compiled_now = False
         if build:
@@ -361,28 +382,29 @@ class InnerSolver:
         return ca.nlpsol(self.name, self.backend, self._nlp, self._options())
 
     # -- flat vector <-> trajectories ------------------------------------------------------
-    def _slices(self, k: int) -> tuple[slice, slice]:
-        o = self._offsets
-        return slice(o[2 * k], o[2 * k + 1]), slice(o[2 * k + 1], o[2 * k + 2])
+    def _index(self) -> None:
+        """Where each block of :meth:`pack` lives in the flat vector (one fancy index each)."""
+        K, o = self.K, self._offsets
+        self._iz = np.array([o[2 * k] + np.arange(NZ) for k in range(K + 1)])            # z_k
+        self._iv = np.array([o[2 * k + 1] + np.arange(NU) for k in range(K)])            # u_q(k+1)
+        # the collision slack s_k (k >= 2): after u_q(k+1) in c_k, first in the terminal stage's
+        self._is = np.array([o[2 * k + 1] + (NU if k < K else 0) for k in range(2, K + 1)], dtype=int)
+        # the marker-view slack: last in its stage's controls
+        self._iview = np.array([o[2 * k + 2] - 1 for k in self.view_steps], dtype=int)
 
     def pack(self, Z: np.ndarray, V: np.ndarray, S: np.ndarray, S_view: np.ndarray | None = None) -> np.ndarray:
         """Flat initial guess from Z (K+1, 16), V (K, 4), collision slacks S (K+1,) and
         marker-view slacks S_view (K+1,; zero if None)."""
         w = np.zeros(self.nw)
-        S_view = np.zeros(self.K + 1) if S_view is None else S_view
-        for k in range(self.K + 1):
-            sz, sc = self._slices(k)
-            w[sz] = Z[k]
-            extra = [S_view[k]] if k in self.view_steps else []
-            if k < self.K:
-                w[sc] = np.concatenate([V[k], [S[k]] if k >= 2 else [], extra])
-            else:
-                w[sc] = np.concatenate([[S[k]], extra])
+        w[self._iz] = Z
+        w[self._iv] = V
+        w[self._is] = np.asarray(S)[2:]
+        if S_view is not None and self.view_steps:
+            w[self._iview] = np.asarray(S_view)[self.view_steps]
         return w
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        Z = np.array([w[self._slices(k)[0]] for k in range(self.K + 1)])
-        return Z, np.array([w[self._slices(k)[1]][0:NU] for k in range(self.K)])
+        return w[self._iz], w[self._iv]
 
     def solve(self, x_q0: np.ndarray, u_q0: np.ndarray, pred: PlatformPrediction, d_init: float,
               V_guess: np.ndarray, max_iter: int | None = None) -> InnerSolution:
@@ -392,43 +414,76 @@ class InnerSolver:
         last iterate until converged or that many iterations are spent, so no second solver
         (and no second compiled binary) is needed.
         """
+        return self.finish(self.run(self.prepare(x_q0, u_q0, pred, d_init, V_guess, max_iter)))
+
+    def prepare(self, x_q0: np.ndarray, u_q0: np.ndarray, pred: PlatformPrediction, d_init: float,
+                V_guess: np.ndarray, max_iter: int | None = None) -> "_Solve":
+        """The Python half before a solve: parameters and the rolled-out initial guess."""
         terms, K = self.terms, self.K
         w_a, w_v = terms.weights_for(K, d_init)
         wv = terms.weight_vector(d_init)
         p = np.concatenate([x_q0, u_q0, [w_a, w_v], wv, pred.table[:K + 1].ravel()])
         U = np.vstack([u_q0, V_guess])  # u_q(0..K)
-        X = terms.rollout(x_q0, U[:K])
+        X, lam = terms.rollout_clearance(x_q0, U[:K], pred)
         Z = np.hstack([X, U[:K + 1]])
         S = np.zeros(K + 1)
-        S[2:] = np.maximum(0.0, terms.g_c_map(X[2:], pred, range(2, K + 1)))
+        S[2:] = np.maximum(0.0, lam)
         S_view = np.zeros(K + 1)
         if self.view_steps:
             for k in self.view_steps:
                 S_view[k] = max(0.0, float(np.max(np.asarray(terms.marker_view(X[k], pred.stage_params(k), wv)))))
-        w0 = self.pack(Z, V_guess, S, S_view)
-        budget = max_iter or self.settings.max_iter
-        iterations, res, stats = 0, None, {}
-        while iterations < budget:
+        return _Solve(self.pack(Z, V_guess, S, S_view), p, max_iter or self.settings.max_iter, X, U[:K])
+
+    def run(self, job: "_Solve") -> "_Solve":
+        """The solver itself: nothing but CasADi calls, which let go of Python's lock, so the
+        candidates of a period run this side by side on threads without waiting on each other."""
+        w0 = job.w0
+        while job.iterations < job.budget:
             try:
-                res = self.solver(x0=w0, p=p, lbg=self.lbg, ubg=self.ubg)
+                job.res = self.solver(x0=w0, p=job.p, lbg=self.lbg, ubg=self.ubg)
             except RuntimeError as exc:  # evaluation errors inside the solver
-                return InnerSolution(K, X, U[:K], np.inf, iterations, False, f"error: {exc}")
-            stats = self.solver.stats()
-            iterations += max(int(stats.get("iter_count", 0)), 1)
-            w0 = np.asarray(res["x"]).ravel()
-            if stats.get("success", False) or not np.all(np.isfinite(w0)):
+                job.error = str(exc)
+                return job
+            job.stats = self.solver.stats()
+            job.iterations += max(int(job.stats.get("iter_count", 0)), 1)
+            w0 = job.res["x"].full().ravel()
+            if job.stats.get("success", False) or not np.all(np.isfinite(w0)):
                 break
-        g = np.asarray(res["g"]).ravel()
-        cost = float(res["f"])
+        job.w = w0
+        return job
+
+    def finish(self, job: "_Solve") -> InnerSolution:
+        """The Python half after a solve: trajectories, cost and whether the result is usable."""
+        K = self.K
+        if job.error is not None:
+            return InnerSolution(K, job.X, job.U, np.inf, job.iterations, False, f"error: {job.error}")
+        g = job.res["g"].full().ravel()
+        cost = float(job.res["f"])
         violation = float(np.max(np.concatenate([[0.0], g - self.ubg, self.lbg - g])))
-        Zs, _ = self.unpack(w0)
-        finite = bool(np.all(np.isfinite(w0)) and np.isfinite(cost))
-        converged = bool(stats.get("success", False))
+        Zs, _ = self.unpack(job.w)
+        finite = bool(np.all(np.isfinite(job.w)) and np.isfinite(cost))
+        converged = bool(job.stats.get("success", False))
         usable = finite and (converged or violation <= self.settings.feasibility_tol)
         status = "converged" if converged else (
             f"iteration cap, violation {violation:.1e}" if usable else
-            f"failed ({stats.get('return_status', '?')}, violation {violation:.1e})")
-        return InnerSolution(K, Zs[:, 0:NX], Zs[:K, NX:], cost, iterations, usable, status, violation)
+            f"failed ({job.stats.get('return_status', '?')}, violation {violation:.1e})")
+        return InnerSolution(K, Zs[:, 0:NX], Zs[:K, NX:], cost, job.iterations, usable, status, violation)
+
+
+@dataclass
+class _Solve:
+    """One solve between :meth:`InnerSolver.prepare` and :meth:`InnerSolver.finish`."""
+
+    w0: np.ndarray
+    p: np.ndarray
+    budget: int
+    X: np.ndarray  # the rolled-out guess, returned as is if the solver raises
+    U: np.ndarray
+    iterations: int = 0
+    res: dict | None = None
+    stats: dict = dataclasses.field(default_factory=dict)
+    w: np.ndarray | None = None
+    error: str | None = None
 
 
 def compile_solver(model: ModelParams, mpc: MpcParams, K: int, backend: str) -> str:
