@@ -83,11 +83,12 @@ def test_candidates_are_clipped_to_zero_and_k_max(controller, mpc_params):
     assert controller._candidates() == [0, 1]
 
 
-def test_next_period_is_warm_started_from_the_shifted_plan(controller, monkeypatch):
+def test_next_period_is_warm_started_from_the_shifted_plans(controller, monkeypatch):
     x_q, x_m, u_m = paper_like_start(controller)
     controller.reset(x_q, x_m, u_m, np.zeros(4))
     first = controller.step(x_q, x_m, u_m)
     plan_U = controller.plan.U.copy()
+    previous = {K: sol.U.copy() for K, sol in controller._previous.items()}
     guesses = {}
     original = InnerSolver.prepare
 
@@ -98,11 +99,16 @@ def test_next_period_is_warm_started_from_the_shifted_plan(controller, monkeypat
     monkeypatch.setattr(InnerSolver, "prepare", spy)
     x_next = QuadrotorModel.from_params(controller.model).step(x_q, np.zeros(4))
     controller.step(x_next, MobileRobotModel.step(x_m, u_m, controller.dt), u_m)
+    assert guesses
     for K, (u0, V) in guesses.items():
         np.testing.assert_allclose(u0, first.u_q)  # u_q(0) is what was sent last period
-        np.testing.assert_allclose(V[0], plan_U[2])  # u_q(1) guess = the old plan's u_q(2)
-        n = min(K, len(plan_U) - 2)
-        np.testing.assert_allclose(V[:n], plan_U[2:2 + n])
+        # the plan of last period that ends when this one does (K + 1 steps), else the chosen one
+        source = previous.get(K + 1, plan_U)
+        n = min(K, len(source) - 2)
+        np.testing.assert_allclose(V[:n], source[2:2 + n])  # u_q(1..) = its u_q(2..)
+        np.testing.assert_allclose(V[n:], np.broadcast_to(source[-1], V[n:].shape))  # then held
+    # far out K_opt = K_max: K_max - 1 starts from the chosen plan's tail, and it had the match
+    assert controller.mpc.horizon.K_max - 1 in guesses and controller.mpc.horizon.K_max in previous
 
 
 def test_a_warm_solve_needs_far_fewer_iterations_than_a_cold_one(controller):
