@@ -164,5 +164,6 @@ nmpc_controller:
         # ~/.cache/uav_landing, keyed by the formulation): 2-3x faster periods.
         jit: true
         # The period's candidates (K_mean - 1 .. K_mean + 1) solved on two threads at once: the
-        # same plans, p95 27-31 instead of 37 ms on this 2-core machine (uav-landing-bench).
+        # same plans; replayed on paper.yaml, period median 9.2-12 against 12-14 ms on one thread
+        # on this 2-core machine.
         threads: 2
