@@ -184,13 +184,13 @@ class NmpcController:
         else:
             for K in jobs:
                 self.solvers[K].run(jobs[K])
-        solutions = [self.solvers[K].finish(jobs[K]) if K in jobs else roll_out(K) for K in Ks]
-        for K, sol in zip(Ks, solutions):  # in candidate order, so that ties go the same way
+        solutions = {K: self.solvers[K].finish(jobs[K]) if K in jobs else roll_out(K) for K in Ks}
+        for K, sol in solutions.items():  # in candidate order, so that ties go the same way
             candidates[K] = sol.cost if sol.usable else np.inf
             total_iterations += sol.iterations
             if sol.usable and (best is None or sol.cost < best.cost):
                 best = sol
-        self._previous = {K: sol for K, sol in zip(Ks, solutions) if sol.usable and K >= 2}
+        self._previous = {K: sol for K, sol in solutions.items() if sol.usable and K >= 2}
         if best is None:
             return self._fallback("fallback: every candidate horizon failed", t0, candidates)
         self.failures = 0
@@ -247,7 +247,7 @@ class NmpcController:
             source = self.plan
         U = source.U[2:]  # u_q(2..) of that plan = u_q(1..) of this one
         if len(U) == 0:
-            U = self.plan.U[-1:]
+            U = source.U[-1:]
         idx = np.minimum(np.arange(K), len(U) - 1)
         return U[idx]
 

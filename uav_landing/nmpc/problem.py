@@ -20,8 +20,7 @@ numerically before the solve and enters as parameters, stage by stage.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -197,14 +196,6 @@ class CostTerms:
         is fixed by u_q(0)) up to blind_landing_s before the plan's end."""
         blind = self.mpc.constraints.blind_landing_s
         return [k for k in range(2, K + 1) if (K - k) * self.model.dt >= blind - 1e-9]
-
-    def rollout(self, x_q0: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """x_q(0..len(U)) under the inputs U, by the discrete model (one CasADi call)."""
-        n = len(U)
-        if n not in self._rollouts:
-            self._rollouts[n] = self.f_z.mapaccum(n)
-        X = np.asarray(self._rollouts[n](x_q0, np.asarray(U).T)).T
-        return np.vstack([x_q0, X])
 
     def g_c_map(self, X: np.ndarray, pred: PlatformPrediction, ks: Any) -> np.ndarray:
         """g_c(x_q(k)) for the rows of X at the steps ks (one CasADi call)."""
@@ -481,7 +472,7 @@ class _Solve:
     U: np.ndarray
     iterations: int = 0
     res: dict | None = None
-    stats: dict = dataclasses.field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
     w: np.ndarray | None = None
     error: str | None = None
 
