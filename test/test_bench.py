@@ -9,7 +9,8 @@ from uav_landing import bench
 
 @pytest.mark.slow
 def test_bench_flies_each_backend_and_prints_its_row(capsys):
-    assert bench.main(["--backends", "fatrop", "ipopt", "--repeat", "1"]) == 0
+    # interpreted: compiling IPOPT's solvers too would cost CI minutes on an empty cache
+    assert bench.main(["--backends", "fatrop", "ipopt", "--repeat", "1", "--no-jit"]) == 0
     out = capsys.readouterr().out
     header = out.splitlines()[0]
     assert header.startswith("scenario paper:") and "BLASFEO" in header
