@@ -1,5 +1,6 @@
 # One-command set-up: every target creates .venv itself (pinned versions) on first use and
-# reuses it afterwards; a change to the pins or the packaging files rebuilds it.
+# reuses it afterwards; a change to the pins, the packaging files, this Makefile or the BLASFEO pin
+# (uav_landing/nmpc/blasfeo.py) updates it.
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -10,7 +11,7 @@ PYTEST_ARGS ?=
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
+$(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml Makefile uav_landing/nmpc/blasfeo.py
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade-strategy only-if-needed -r requirements.txt -c constraints.txt
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
