@@ -77,3 +77,14 @@ def test_without_casadis_versioned_build_nothing_is_replaced(tmp_path, tmp_path_
     with pytest.raises(blasfeo.BlasfeoError, match="would be lost"):
         blasfeo.install(tmp_path, source=source, flags={"avx2", "fma"})
     assert (tmp_path / "libblasfeo.so.0").read_bytes() == b"only copy"
+
+
+def test_a_venv_carried_to_a_cpu_without_avx2_gets_casadis_build_back(fake_casadi, tmp_path_factory, monkeypatch):
+    source = tmp_path_factory.mktemp("src") / "libblasfeo.so"
+    source.write_bytes(b"\x7fELF stand-in for the AVX2 build")
+    monkeypatch.setattr(blasfeo, "SHA256", blasfeo.sha256(source))
+    original_sha = blasfeo.sha256(blasfeo.original_path(fake_casadi))
+    blasfeo.install(fake_casadi, source=source, flags={"avx2", "fma"})
+    said = blasfeo.install(fake_casadi, flags={"sse2", "avx"})  # no download needed to go back
+    assert "restored" in said and "lacks" in said
+    assert blasfeo.sha256(fake_casadi / "libblasfeo.so.0") == original_sha

@@ -130,7 +130,10 @@ def install(directory: Path | None = None, source: Path | None = None,
     """
     target = loaded_path(directory)
     if not cpu_supports(flags):
-        return f"kept casadi's BLASFEO ({target}): this CPU lacks {' or '.join(NEEDS)}"
+        lacks = f"this CPU lacks {' or '.join(NEEDS)}"
+        if target.is_file() and sha256(target) == SHA256:  # a venv carried over from another CPU
+            return f"{restore(directory)}: {lacks}"
+        return f"kept casadi's BLASFEO ({target}): {lacks}"
     if target.is_file() and sha256(target) == SHA256:
         return f"AVX2 BLASFEO already in place ({target})"
     if original_path(directory) is None:
