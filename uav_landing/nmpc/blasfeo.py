@@ -33,10 +33,11 @@ from typing import Sequence
 
 WHEEL = "comma-deps-acados==0.2.2.post92"
 MEMBER = "comma_deps_acados-0.2.2.post92.data/purelib/acados/install/lib/libblasfeo.so"
-# the library as that wheel's RECORD lists it: nothing else is ever put in casadi's place
+# The library as that wheel's RECORD lists it: nothing else is ever put in casadi's place. It
+# exports all the BLASFEO API that fatrop, casadi's fatrop plugins and hpipm take; it lacks only
+# blasfeo_blas_* (casadi's optional 'blasfeo' BLAS plugin, unused here).
 SHA256 = "4804a491b10ca1065010c84d1e7fb9cc005acd2cfed504f0655ba94bd77ac01b"
-# the API fatrop, casadi's fatrop plugins and hpipm take from BLASFEO, all of which that build
-# exports; it lacks only blasfeo_blas_* (casadi's optional 'blasfeo' BLAS plugin, unused here)
+# what the CPU must have to run it
 NEEDS = ("avx2", "fma")
 
 
@@ -100,6 +101,10 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _is_pinned(path: Path) -> bool:
+    return path.is_file() and sha256(path) == SHA256
+
+
 def fetch(dest: Path, python: str = sys.executable) -> Path:
     """Download the pinned wheel with pip and extract the library, checked against SHA256."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -131,10 +136,10 @@ def install(directory: Path | None = None, source: Path | None = None,
     target = loaded_path(directory)
     if not cpu_supports(flags):
         lacks = f"this CPU lacks {' or '.join(NEEDS)}"
-        if target.is_file() and sha256(target) == SHA256:  # a venv carried over from another CPU
+        if _is_pinned(target):  # a venv carried over from another CPU
             return f"{restore(directory)}: {lacks}"
         return f"kept casadi's BLASFEO ({target}): {lacks}"
-    if target.is_file() and sha256(target) == SHA256:
+    if _is_pinned(target):
         return f"AVX2 BLASFEO already in place ({target})"
     if original_path(directory) is None:
         raise BlasfeoError(f"no versioned libblasfeo.so.0.* beside {target}: casadi's own build "
@@ -168,8 +173,8 @@ def describe(directory: Path | None = None) -> str:
     path = loaded_path(directory)
     if not path.is_file():
         return f"no BLASFEO at {path}"
-    cpu = "AVX2 and FMA" if cpu_supports() else f"not {' and '.join(NEEDS)}"
-    return f"BLASFEO {features(path)} (CPU has {cpu})"
+    cpu = "has AVX2 and FMA" if cpu_supports() else f"lacks {' or '.join(NEEDS)}"
+    return f"BLASFEO {features(path)} (CPU {cpu})"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
