@@ -46,8 +46,10 @@ def main(n: int = 2000) -> None:
     rows = {
         "UKF 1  predict 10 ms + IMU update (12 states, 6 meas.)":
             timed(lambda k: quad.update_imu(k * dt_imu, euler_to_R(rng.normal(0, 0.01, 3)),
-                                            rng.normal(0, 0.003, 3)), n),
+                                            rng.normal(0, 0.003, 3),
+                                            rng.normal([0.0, 0.0, 9.81], 0.1) if qp.use_accelerometer else None), n),
     }
+    # after the IMU rows: the velocity and altitude rows predict by the model (no fresh specific force)
     t1 = n * dt_imu
     rows["UKF 1  predict 10 ms + velocity update (3 meas.)"] = timed(
         lambda k: quad.update_velocity(t1 + k * dt_imu, rng.normal(0, 0.05, 3)), n)

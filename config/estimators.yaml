@@ -25,6 +25,14 @@ quad_estimator:
       # 0.45 m/s^2 unmodelled; with 0.1 the velocity then lags by 8 cm/s (3.8 sigma), with 0.3
       # it stays within 2.1 sigma.
       process_noise_velocity: [0.3, 0.3, 0.3]
+      # The IMU's specific force drives V_q and P_q instead (quad_ukf.py says why): the model's
+      # 5 % thrust error alone is 0.5 m/s^2. What is left: 0.1 m/s^2 of noise per 100 Hz sample
+      # (0.01 m/s/sqrt(s)) and the attitude error times g (0.3 deg: 0.05 m/s^2, short-lived). On
+      # test_quad_ukf's flight: velocity RMS 1.5 cm/s (4 with the model), 3 sigma holds at 0.01-0.05.
+      use_accelerometer: true
+      # Two IMU periods at 100 Hz and a little: one lost sample does not switch the model in.
+      accelerometer_max_age_s: 0.025
+      process_noise_velocity_accelerometer: [0.02, 0.02, 0.02]
       # Attitude: the model integrates the rates; this only covers the integration error.
       process_noise_attitude: [0.02, 0.02, 0.02]
       # 5-10 % gain errors on K_phi = 40 against attitude errors up to 0.35 rad: about 1 rad/s^2

@@ -70,7 +70,7 @@ def flight(model_params):
             t = T0 + r.t
             if isinstance(r, ImuReading):
                 truth[t] = plant.x_q.copy()
-                events.append((t, imu_msg(t, r.quaternion_xyzw, r.omega)))
+                events.append((t, imu_msg(t, r.quaternion_xyzw, r.omega, f=r.specific_force)))
             elif isinstance(r, AltitudeReading):
                 events.append((t, range_msg(t, r.range_m)))
             else:
@@ -79,13 +79,18 @@ def flight(model_params):
     return events, truth
 
 
-def imu_msg(t, q, omega, cov0=0.0):
+def imu_msg(t, q, omega, cov0=0.0, f=(0.0, 0.0, 9.81)):
+    """f: the specific force (hovering by default), None: none (linear_acceleration_covariance[0] = -1)."""
     msg = Imu()
     msg.header.stamp, msg.header.frame_id = stamp(t), "ardrone_base_link"
     o, w = msg.orientation, msg.angular_velocity
     o.x, o.y, o.z, o.w = (float(v) for v in q)
     w.x, w.y, w.z = (float(v) for v in omega)
-    msg.linear_acceleration.z = 9.81
+    if f is None:
+        msg.linear_acceleration_covariance[0] = -1.0
+    else:
+        a = msg.linear_acceleration
+        a.x, a.y, a.z = (float(v) for v in f)
     msg.orientation_covariance[0] = cov0
     return msg
 
@@ -242,11 +247,15 @@ def test_bad_messages_are_dropped_with_a_throttled_warning(rig):
     rig.send(velocity_msg(t + 0.05, [0.0, math.nan, 0.0]), "velocity")
     rig.send(command_msg(t + 0.05, [math.nan, 0.0, 0.0, 0.0]), "command")
     rig.send(velocity_msg(t - 0.5, [0.0, 0.0, 0.0]), "velocity")  # stale: the filter's own counter
+    # a NaN specific force: orientation and rates still fused, the model predicts the translation
+    fused = rig.node.ukf.accepted["imu"]
+    rig.send(imu_msg(t + 0.04, level, [0.0, 0.0, 0.0], f=[0.0, math.nan, 9.81]))
+    assert rig.node.ukf.accepted["imu"] == fused + 1
     assert rig.node.malformed == {"imu.nan": 3, "imu.quaternion": 1, "imu.no_orientation": 1, "imu.stamp": 1,
-                                  "altitude.invalid": 1, "altitude.out_of_range": 1, "altitude.stamp": 1,
+                                  "imu.specific_force": 1, "altitude.invalid": 1, "altitude.out_of_range": 1, "altitude.stamp": 1,
                                   "velocity.nan": 1, "command.nan": 1}
     assert rig.node.ukf.dropped["velocity.stale"] == 1
-    assert rig.spin_until(lambda: rig.warnings("(imu)") and rig.warnings("zero norm")
+    assert rig.spin_until(lambda: rig.warnings("(imu)") and rig.warnings("zero norm") and rig.warnings("linear_acceleration")
                           and rig.warnings("range nan") and rig.warnings("beyond"))
     assert len(rig.warnings("non-finite orientation")) == 1  # the NaN and the inf share one key
     # still alive: a good stream is fused and published

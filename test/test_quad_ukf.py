@@ -68,8 +68,11 @@ def params():
     return load_group(QuadEstimatorParams, ESTIMATORS, "ukf", "quad_estimator")
 
 
-def run(flight, model_params, params, drop=lambda t, reading: False):
+def run(flight, model_params, params, drop=lambda t, reading: False, specific_force=True):
     """Feed the stream less the readings ``drop`` selects: (times, errors, sigmas, heights) by IMU time, the filter.
+
+    specific_force: the IMU readings carry the accelerometer's (as /ardrone/imu does), else only
+    orientation and rates.
 
     Where an IMU reading is dropped, the filter predicts to its time instead (as a node's timer would).
     heights: (estimate, its std, truth) of the height above the ground, h = n . P_q / n_z, what the
@@ -89,7 +92,7 @@ def run(flight, model_params, params, drop=lambda t, reading: False):
                 continue
             ukf.predict(t)
         elif isinstance(r, ImuReading):
-            ukf.update_imu(t, r.R, r.omega)
+            ukf.update_imu(t, r.R, r.omega, r.specific_force if specific_force else None)
         elif isinstance(r, AltitudeReading):
             ukf.update_altitude(t, r.range_m, surface=(np.zeros(3), n_ground))
         else:
@@ -124,6 +127,21 @@ def test_converges_from_a_wrong_guess_and_stays_within_3_sigma(flight, model_par
     # x and y are dead-reckoned: the initial error stays, inside a covariance that grows
     assert np.all(S[-1, 0:2] > S[after][0, 0:2]) and np.all(np.abs(E[:, 0:2]) <= 3.0 * S[:, 0:2])
     assert ukf.dropped == {} and ukf.accepted["imu"] == len(ts)
+
+
+def test_the_specific_force_drives_the_velocity_better_than_the_mismatched_model(flight, model_params, params):
+    """The plant is heavier, draggier and gusty: the model's thrust and drag are off, the accelerometer is not."""
+    ts, E_f, S_f, *_ = run(flight, model_params, params)
+    _, E_m, S_m, *_, ukf = run(flight, model_params, params, specific_force=False)
+    assert not ukf.accelerometer_driven  # without specific forces the model drives
+    after = ts >= T_CONVERGED
+    rms_f = np.sqrt(np.mean(E_f[after, 3:6] ** 2, axis=0))
+    rms_m = np.sqrt(np.mean(E_m[after, 3:6] ** 2, axis=0))
+    assert np.all(rms_f < 0.02) and np.all(rms_f < 0.5 * rms_m), (rms_f, rms_m)
+    # and each filter's covariance says so: within 3 sigma, at a smaller sigma
+    for E, S in ((E_f, S_f), (E_m, S_m)):
+        assert np.mean(np.abs(E[after, 3:6]) <= 3.0 * S[after, 3:6]) >= INSIDE
+    assert S_f[after, 3:6].mean() < 0.5 * S_m[after, 3:6].mean()
 
 
 @pytest.mark.parametrize("lost", [(AltitudeReading, VelocityReading), (ImuReading, AltitudeReading, VelocityReading)])
@@ -206,7 +224,7 @@ def test_a_range_to_something_else_than_the_ground_is_gated_out(flight, model_pa
         assert not ukf.update_altitude(tt, h - 0.4, surface=(np.zeros(3), n_ground))
     assert ukf.update_altitude(t_reset, h - 0.4, surface=(np.zeros(3), n_ground))
     assert ukf.dropped["altitude.gate_reset"] == 1
-    assert abs(ukf.state[2] - (x[2] - 0.4)) < abs(ukf.state[2] - x[2])  # pulled most of the way
+    assert abs(ukf.state[2] - (x[2] - 0.4)) < 0.02  # sigma_z widened to the jump: pulled all the way
     fresh = QuadUKF(QuadrotorModel.from_params(model_params), params, x, t0=t)  # P0: 1 m in z
     assert fresh.update_altitude(t, h - 0.4, surface=(np.zeros(3), n_ground))
     assert fresh.state[2] < x[2] - 0.3

@@ -4,9 +4,18 @@ The process model is the MPC's :class:`QuadrotorModel` (rigid body and low-level
 driven by the applied command u_q, integrated over each variable step by the model's own
 ``step`` (split into steps of at most ``max_step_s``) for all sigma points at once. The measurements:
 
-- IMU: the reported orientation as ZYX Euler angles and the body rates, z = [euler_q, omega_q];
-  the specific force is not fused: the model already predicts the acceleration from the
-  commanded thrust, and the accelerometer adds little beyond that but its vibration noise and bias.
+- IMU: the reported orientation as ZYX Euler angles and the body rates, z = [euler_q, omega_q].
+
+With ``use_accelerometer`` the IMU's specific force f drives the translation instead of the
+model (an inertial prediction): V_q' = R(euler_q) f + g, P_q' = V_q, the mean of two successive
+samples over the interval between them. The model's thrust and drag are off by the plant's mass,
+gain and drag errors (5 %, 5-10 %, 30 % in sim.yaml) and know no wind: 5 % of the thrust is
+0.5 m/s^2, and a landing's 0.2 s flare then leaves the velocity 5-13 cm/s off between two
+optical-flow samples, which the platform estimate inherits once the marker is out of view. The
+accelerometer's own error is its noise (0.1 m/s^2 per 100 Hz sample: 1 cm/s after a second)
+and the attitude error times g. Attitude and rates still follow the model under the command.
+When no specific force came for ``accelerometer_max_age_s`` (an IMU dropout), the model drives
+the translation again, with its own process noise.
 - altitude: the vertical range to the surface below, h = z_q - z_s(x_q, y_q), gated: a range
   whose innovation is beyond ``altitude_gate_sigma`` sigma is dropped (``altitude.gated``),
   since a sonar that suddenly sees something else (the platform) is not noise, until
@@ -47,6 +56,8 @@ class QuadUKF(TimedUKF):
         self.params = params
         self.u_q = np.zeros(4) if u0 is None else np.array(u0, dtype=float)  # all-zero: the drone's hover
         self.t_command = -math.inf
+        self._f: np.ndarray | None = None  # specific force driving the prediction, and its stamp
+        self._t_f = -math.inf
         self._gated_since: float | None = None  # time of the first of the ranges gated out in a row
         p = params
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
@@ -74,14 +85,40 @@ class QuadUKF(TimedUKF):
             raise ValueError("ukf.sigma_points cannot change while the filter runs")
         self.params = p = params
         self.set_process_noise(self._process_noise(p), p.late_tolerance_s)
+        self._q_model = self._q.copy()
+        self._q_accel = self._q.copy()
+        self._q_accel[3:6] = np.asarray(p.process_noise_velocity_accelerometer, dtype=float) ** 2
         self._R_imu = np.diag(np.concatenate([p.attitude_std_rad, [p.rate_std_radps] * 3]) ** 2)
         self._R_velocity = np.diag(np.asarray(p.velocity_std_mps) ** 2)
 
+    @property
+    def accelerometer_driven(self) -> bool:
+        """Whether the next prediction from the filter's time is driven by the specific force."""
+        return (self.params.use_accelerometer and self._f is not None
+                and self.t - self._t_f <= self.params.accelerometer_max_age_s)
+
+    def predict(self, t: float) -> None:
+        self._q = self._q_accel if self.accelerometer_driven else self._q_model
+        super().predict(t)
+
+    def transform(self, g: Any, angles: tuple[int, ...] = (), t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        self._q = self._q_accel if self.accelerometer_driven else self._q_model
+        return super().transform(g, angles, t)
+
     def _fx_batch(self, sigmas: np.ndarray, dt: float) -> np.ndarray:
         n = max(1, math.ceil(dt / self.params.max_step_s - 1e-9))
+        h = dt / n
         X = sigmas.T
+        f = self._f if self.accelerometer_driven else None
+        g = np.array([0.0, 0.0, -self.model.body.gravity])
         for _ in range(n):
-            X = self._step_all(X, self.u_q, dt / n)
+            X1 = np.array(self._step_all(X, self.u_q, h))
+            if f is not None:
+                # the model's attitude, the measured force: a = R f + g, with R averaged over the step
+                a = 0.5 * (_rotate(X[6:9], f) + _rotate(X1[6:9], f)) + g[:, None]
+                X1[0:3] = X[0:3] + h * X[3:6] + 0.5 * h * h * a
+                X1[3:6] = X[3:6] + h * a
+            X = X1
         return np.array(X).T
 
     def set_command(self, t: float, u_q: Any) -> bool:
@@ -102,10 +139,26 @@ class QuadUKF(TimedUKF):
         self.accepted["command"] += 1
         return True
 
-    def update_imu(self, t: float, R: Any, omega: Any) -> bool:
-        """Orientation R (body to ENU world) and body rates omega [rad/s]."""
+    def update_imu(self, t: float, R: Any, omega: Any, specific_force: Any = None) -> bool:
+        """Orientation R (body to ENU world), body rates omega [rad/s] and, if given, the specific
+        force [m/s^2] (body frame, +g on z when level): it drives the prediction from t on, and the
+        mean of it and the previous sample the interval up to t (``use_accelerometer``)."""
+        f = None
+        if specific_force is not None:
+            f = np.asarray(specific_force, dtype=float)
+            if f.shape != (3,) or not np.all(np.isfinite(f)):
+                self.dropped["imu.specific_force"] += 1  # the attitude and rates are still good
+                f = None
+        held, t_held = self._f, self._t_f
+        if f is not None and held is not None and t > self.t:
+            self._f = 0.5 * (held + f)  # the interval since the last sample
         if not self._accept("imu", t, R, omega):
+            self._f, self._t_f = held, t_held
             return False
+        if f is not None:
+            self._f, self._t_f = f, float(t)
+        else:
+            self._f = held
         z = np.concatenate([R_to_euler(np.asarray(R, dtype=float)), omega])
         return self._update("imu", z, self._R_imu, lambda x: x[6:12], z_angles=(0, 1, 2))
 
@@ -142,6 +195,8 @@ class QuadUKF(TimedUKF):
                 # Everything gated for too long: the filter's height is what is wrong. Re-open
                 # the gate with z's variance widened to the innovation, so the range pulls it back.
                 self.ukf.P[2, 2] += nu * nu
+                # the update's gain comes from the sigma points, not from P: spread them anew
+                self.ukf.sigmas_f = self.points.sigma_points(self.ukf.x, self.ukf.P)
                 self.dropped["altitude.gate_reset"] += 1
             self._gated_since = None
         return self._update("altitude", np.array([range_m], dtype=float), R, hx)
@@ -152,3 +207,16 @@ class QuadUKF(TimedUKF):
             return False
         return self._update("velocity", np.asarray(v_body, dtype=float), self._R_velocity,
                             lambda x: euler_to_R(x[6:9]).T @ x[3:6])
+
+
+def _rotate(euler: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """R(euler) f for a row of ZYX Euler angles per column (3 x n): the world-frame force of each sigma point."""
+    cf, sf = np.cos(euler[0]), np.sin(euler[0])
+    ct, st = np.cos(euler[1]), np.sin(euler[1])
+    cp, sp = np.cos(euler[2]), np.sin(euler[2])
+    fx, fy, fz = f
+    return np.array([
+        cp * ct * fx + (cp * st * sf - sp * cf) * fy + (cp * st * cf + sp * sf) * fz,
+        sp * ct * fx + (sp * st * sf + cp * cf) * fy + (sp * st * cf - cp * sf) * fz,
+        -st * fx + ct * sf * fy + ct * cf * fz,
+    ])

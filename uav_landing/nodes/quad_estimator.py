@@ -14,9 +14,11 @@ Message stamps drive the filter (``header.stamp``), the node clock (``use_sim_ti
   those ranges fail the filter's innovation gate (``ukf.altitude_gate_sigma``) and are not fused,
   as the paper ignores the altimeter there. Ranges beyond ``altitude.max_range_m`` (or the
   message's own ``max_range``) are ignored.
-- IMU: orientation and body rates are fused; the specific force is not (QuadUKF's choice), so
-  its fields are not checked. A message whose orientation covariance starts with -1 (REP 145:
-  no orientation) is dropped.
+- IMU: orientation and body rates are fused; the specific force (``linear_acceleration``)
+  drives the translation with ``ukf.use_accelerometer`` (QuadUKF says why). A message whose
+  orientation covariance starts with -1 (REP 145: no orientation) is dropped; one whose
+  linear_acceleration covariance starts with -1, or whose linear_acceleration is not finite, is
+  fused without it (the latter counted and warned as ``imu.specific_force``).
 - Output: ``nav_msgs/Odometry`` at ``publish_rate_hz`` on a node-clock timer, the filter
   predicted to the clock's now *without moving it* (``QuadUKF.transform``), at most
   ``max_prediction_s`` ahead; further ahead (a clock far ahead of the stamps) or behind it, the
@@ -173,7 +175,15 @@ class QuadEstimatorNode(Node):
         if self.ukf is None:
             self._start(t, R, omega)
             return
-        self._accepted(self.ukf.update_imu(t, R, omega))
+        # sensor_msgs/Imu: covariance[0] = -1 says the field is not filled in
+        a = msg.linear_acceleration
+        f = None if msg.linear_acceleration_covariance[0] == -1.0 else np.array([a.x, a.y, a.z])
+        if f is not None and not _finite(*f):
+            self.malformed["imu.specific_force"] += 1
+            self.warner.warn("imu.specific_force", "non-finite linear_acceleration: orientation and rates "
+                             "fused, the model predicts the translation")
+            f = None
+        self._accepted(self.ukf.update_imu(t, R, omega, f))
 
     def _start(self, t: float, R: np.ndarray, omega: np.ndarray) -> None:
         h = self.surface_height + (self._last_range or 0.0)
