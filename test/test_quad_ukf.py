@@ -144,6 +144,29 @@ def test_the_specific_force_drives_the_velocity_better_than_the_mismatched_model
     assert S_f[after, 3:6].mean() < 0.5 * S_m[after, 3:6].mean()
 
 
+def test_the_specific_force_drives_only_short_steps_after_a_fresh_sample(model_params, params):
+    """A prediction over a gap longer than accelerometer_max_age_s is the model's, noise included."""
+    model = QuadrotorModel.from_params(model_params)
+    x0 = model.hover_state((0.0, 0.0, 1.0))
+    hover_f = [0.0, 0.0, model_params.quadrotor.gravity]
+    with_f, without = QuadUKF(model, params, x0), QuadUKF(model, params, x0)
+    with_f.update_imu(0.01, np.eye(3), np.zeros(3), hover_f)
+    without.update_imu(0.01, np.eye(3), np.zeros(3))
+    assert with_f.accelerometer_driven and not without.accelerometer_driven
+    gap = 0.01 + 2.0 * params.accelerometer_max_age_s
+    for f in (with_f, without):
+        f.predict(gap)
+    np.testing.assert_allclose(with_f.covariance, without.covariance, rtol=1e-9, atol=1e-15)
+    # one IMU period instead, from a settled filter: the accelerometer's smaller velocity noise
+    P0 = np.diag(np.full(12, 1e-4))
+    a, b = QuadUKF(model, params, x0, P0=P0), QuadUKF(model, params, x0, P0=P0)
+    a.update_imu(0.01, np.eye(3), np.zeros(3), hover_f)
+    b.update_imu(0.01, np.eye(3), np.zeros(3))
+    a.predict(0.02)
+    b.predict(0.02)
+    assert np.all(np.diag(a.covariance)[3:6] < np.diag(b.covariance)[3:6])
+
+
 @pytest.mark.parametrize("lost", [(AltitudeReading, VelocityReading), (ImuReading, AltitudeReading, VelocityReading)])
 def test_a_one_second_dropout_predicts_with_growing_covariance(flight, model_params, params, lost):
     gap = (4.0, 5.0)

@@ -58,6 +58,7 @@ class QuadUKF(TimedUKF):
         self.t_command = -math.inf
         self._f: np.ndarray | None = None  # specific force driving the prediction, and its stamp
         self._t_f = -math.inf
+        self._driven = False  # whether the prediction under way uses _f
         self._gated_since: float | None = None  # time of the first of the ranges gated out in a row
         p = params
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
@@ -93,29 +94,36 @@ class QuadUKF(TimedUKF):
 
     @property
     def accelerometer_driven(self) -> bool:
-        """Whether the next prediction from the filter's time is driven by the specific force."""
+        """Whether a prediction from the filter's time is driven by the specific force (it is fresh)."""
         return (self.params.use_accelerometer and self._f is not None
                 and self.t - self._t_f <= self.params.accelerometer_max_age_s)
 
+    def _drive_to(self, t: float | None) -> None:
+        # a gap longer than the age limit is the model's, even if a sample came just before it
+        self._driven = (self.accelerometer_driven and t is not None
+                        and t - self.t <= self.params.accelerometer_max_age_s)
+        self._q = self._q_accel if self._driven else self._q_model
+
     def predict(self, t: float) -> None:
-        self._q = self._q_accel if self.accelerometer_driven else self._q_model
+        self._drive_to(t)
         super().predict(t)
 
     def transform(self, g: Any, angles: tuple[int, ...] = (), t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        self._q = self._q_accel if self.accelerometer_driven else self._q_model
+        self._drive_to(t)
         return super().transform(g, angles, t)
 
     def _fx_batch(self, sigmas: np.ndarray, dt: float) -> np.ndarray:
         n = max(1, math.ceil(dt / self.params.max_step_s - 1e-9))
         h = dt / n
         X = sigmas.T
-        f = self._f if self.accelerometer_driven else None
+        f = self._f if self._driven else None
         g = np.array([0.0, 0.0, -self.model.body.gravity])
         for _ in range(n):
             X1 = np.array(self._step_all(X, self.u_q, h))
             if f is not None:
                 # the model's attitude, the measured force: a = R f + g, with R averaged over the step
-                a = 0.5 * (_rotate(X[6:9], f) + _rotate(X1[6:9], f)) + g[:, None]
+                R = 0.5 * (np.asarray(euler_to_R(X[6:9])) + np.asarray(euler_to_R(X1[6:9])))  # 3 x 3 x n
+                a = np.einsum("ijn,j->in", R, f) + g[:, None]
                 X1[0:3] = X[0:3] + h * X[3:6] + 0.5 * h * h * a
                 X1[3:6] = X[3:6] + h * a
             X = X1
@@ -207,16 +215,3 @@ class QuadUKF(TimedUKF):
             return False
         return self._update("velocity", np.asarray(v_body, dtype=float), self._R_velocity,
                             lambda x: euler_to_R(x[6:9]).T @ x[3:6])
-
-
-def _rotate(euler: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """R(euler) f for a row of ZYX Euler angles per column (3 x n): the world-frame force of each sigma point."""
-    cf, sf = np.cos(euler[0]), np.sin(euler[0])
-    ct, st = np.cos(euler[1]), np.sin(euler[1])
-    cp, sp = np.cos(euler[2]), np.sin(euler[2])
-    fx, fy, fz = f
-    return np.array([
-        cp * ct * fx + (cp * st * sf - sp * cf) * fy + (cp * st * cf + sp * sf) * fz,
-        sp * ct * fx + (sp * st * sf + cp * cf) * fy + (sp * st * cf - cp * sf) * fz,
-        -st * fx + ct * sf * fy + ct * cf * fz,
-    ])
