@@ -5,17 +5,6 @@ driven by the applied command u_q, integrated over each variable step by the mod
 ``step`` (split into steps of at most ``max_step_s``) for all sigma points at once. The measurements:
 
 - IMU: the reported orientation as ZYX Euler angles and the body rates, z = [euler_q, omega_q].
-
-With ``use_accelerometer`` the IMU's specific force f drives the translation instead of the
-model (an inertial prediction): V_q' = R(euler_q) f + g, P_q' = V_q, the mean of two successive
-samples over the interval between them. The model's thrust and drag are off by the plant's mass,
-gain and drag errors (5 %, 5-10 %, 30 % in sim.yaml) and know no wind: 5 % of the thrust is
-0.5 m/s^2, and a landing's 0.2 s flare then leaves the velocity 5-13 cm/s off between two
-optical-flow samples, which the platform estimate inherits once the marker is out of view. The
-accelerometer's own error is its noise (0.1 m/s^2 per 100 Hz sample: 1 cm/s after a second)
-and the attitude error times g. Attitude and rates still follow the model under the command.
-When no specific force came for ``accelerometer_max_age_s`` (an IMU dropout), the model drives
-the translation again, with its own process noise.
 - altitude: the vertical range to the surface below, h = z_q - z_s(x_q, y_q), gated: a range
   whose innovation is beyond ``altitude_gate_sigma`` sigma is dropped (``altitude.gated``),
   since a sonar that suddenly sees something else (the platform) is not noise, until
@@ -25,6 +14,17 @@ the translation again, with its own process noise.
   platform plane estimated by UKF 2 when the drone is over the platform; ``surface_var`` adds
   the surface's own uncertainty along z to the measurement noise.
 - velocity: the velocity over ground in the body frame, h = R_q^T V_q.
+
+With ``use_accelerometer`` the IMU's specific force f drives the translation instead of the
+model (an inertial prediction): V_q' = R(euler_q) f + g, P_q' = V_q, the mean of two successive
+samples over the interval between them. The model's thrust and drag are off by the plant's mass,
+gain and drag errors (5 %, 5-10 %, 30 % in sim.yaml) and know no wind: 5 % of the thrust is
+0.5 m/s^2, and a landing's 0.2 s flare then leaves the velocity 5-13 cm/s off between two
+optical-flow samples, which the platform estimate inherits once the marker is out of view. The
+accelerometer's own error is its noise (0.1 m/s^2 per 100 Hz sample: 1 cm/s after a second)
+and the attitude error times g. Attitude and rates still follow the model under the command.
+When no specific force came for ``accelerometer_max_age_s`` (an IMU dropout), or the step is
+longer than that, the model drives the translation again, with its own process noise.
 
 P_q (x and y) is observed by nothing here: it is dead-reckoned, and its covariance grows.
 Time stamps and bad values follow :mod:`uav_landing.estimation.timed_ukf`.
