@@ -114,8 +114,12 @@ def test_clock_advances_and_imu_reads_level_hover(make_rig):
     advanced = clocks[-1] - clocks[0]
     assert 0.5 * wall < advanced < 1.2 * wall  # about real time
     imu = rig.got["imu"]
-    rate = len(imu) / advanced
-    assert 80 < rate < 120  # 100 Hz of sim time
+    # 100 Hz of sim time: the stamps lie on its 10 ms grid, and some come 10 ms apart. (Counting
+    # them would test delivery: best effort drops some on a busy machine, 57 a second once in CI.)
+    steps = np.diff([t_of(m) for m in imu]) / 0.01
+    assert len(imu) > 10 and np.all(steps > 0.5)
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-3)
+    assert steps.min() == pytest.approx(1.0, abs=1e-3)
     f = np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m in imu])
     assert f.mean(axis=0) == pytest.approx([0.0, 0.0, 9.81], abs=0.02)
     assert imu[0].header.frame_id == "ardrone_base_link"
