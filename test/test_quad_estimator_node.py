@@ -251,11 +251,15 @@ def test_bad_messages_are_dropped_with_a_throttled_warning(rig):
     fused = rig.node.ukf.accepted["imu"]
     rig.send(imu_msg(t + 0.04, level, [0.0, 0.0, 0.0], f=[0.0, math.nan, 9.81]))
     assert rig.node.ukf.accepted["imu"] == fused + 1
+    # an unset field (all zero, covariance not -1) is not free fall: the model predicts
+    rig.send(imu_msg(t + 0.045, level, [0.0, 0.0, 0.0], f=[0.0, 0.0, 0.0]))
+    assert rig.node.ukf.accepted["imu"] == fused + 2 and not rig.node.ukf.accelerometer_driven
     assert rig.node.malformed == {"imu.nan": 3, "imu.quaternion": 1, "imu.no_orientation": 1, "imu.stamp": 1,
                                   "imu.specific_force": 1, "altitude.invalid": 1, "altitude.out_of_range": 1, "altitude.stamp": 1,
                                   "velocity.nan": 1, "command.nan": 1}
     assert rig.node.ukf.dropped["velocity.stale"] == 1
     assert rig.spin_until(lambda: rig.warnings("(imu)") and rig.warnings("zero norm") and rig.warnings("linear_acceleration")
+                          and rig.warnings("exactly zero")
                           and rig.warnings("range nan") and rig.warnings("beyond"))
     assert len(rig.warnings("non-finite orientation")) == 1  # the NaN and the inf share one key
     # still alive: a good stream is fused and published

@@ -17,8 +17,8 @@ Message stamps drive the filter (``header.stamp``), the node clock (``use_sim_ti
 - IMU: orientation and body rates are fused; the specific force (``linear_acceleration``)
   drives the translation with ``ukf.use_accelerometer`` (QuadUKF says why). A message whose
   orientation covariance starts with -1 (REP 145: no orientation) is dropped; one whose
-  linear_acceleration covariance starts with -1, or whose linear_acceleration is not finite, is
-  fused without it (the latter counted and warned as ``imu.specific_force``).
+  linear_acceleration covariance starts with -1, is exactly zero (a driver that leaves it unset),
+  or is not finite, is fused without it (the last counted and warned as ``imu.specific_force``).
 - Output: ``nav_msgs/Odometry`` at ``publish_rate_hz`` on a node-clock timer, the filter
   predicted to the clock's now *without moving it* (``QuadUKF.transform``), at most
   ``max_prediction_s`` ahead; further ahead (a clock far ahead of the stamps) or behind it, the
@@ -182,6 +182,12 @@ class QuadEstimatorNode(Node):
             self.malformed["imu.specific_force"] += 1
             self.warner.warn("imu.specific_force", "non-finite linear_acceleration: orientation and rates "
                              "fused, the model predicts the translation")
+            f = None
+        elif f is not None and not np.any(f):
+            # a running accelerometer never reads exactly zero: a driver that leaves the field unset
+            # without the -1 covariance (free fall would be the only other reading)
+            self.warner.warn("imu.zero_specific_force", "linear_acceleration is exactly zero: taken as not "
+                             "filled in; the model predicts the translation")
             f = None
         self._accepted(self.ukf.update_imu(t, R, omega, f))
 
