@@ -165,8 +165,6 @@ class QuadUKF(TimedUKF):
             return False
         if f is not None:
             self._f, self._t_f = f, float(t)
-        else:
-            self._f = held
         z = np.concatenate([R_to_euler(np.asarray(R, dtype=float)), omega])
         return self._update("imu", z, self._R_imu, lambda x: x[6:12], z_angles=(0, 1, 2))
 
