@@ -62,6 +62,27 @@ def test_inner_solution_obeys_the_model_the_bounds_and_the_fixed_first_input(con
     assert np.all(lam <= 1e-4)  # never through the platform plane
 
 
+def test_the_in_place_solve_is_the_keyword_call_to_the_last_bit(controller):
+    """InnerSolver solves through bound arrays (BufferedCall); a plain keyword call of the same
+    solver on the same guess and parameters is the reference."""
+    x_q, x_m, u_m = paper_like_start(controller, behind=0.8, above=0.25)
+    K = 6
+    solver = controller.solvers[K]
+    pred = predict_platform(x_m, u_m, controller.geometry, controller.dt, K, controller.c_land)
+    u0 = np.array([0.1, 0.05, 0.1, 0.0])
+    job = solver.prepare(x_q, u0, pred, 0.8, np.tile(u0, (K, 1)))
+    sol = solver.finish(solver.run(job))
+    ref = solver.solver(x0=job.w0, p=job.p, lbg=solver.lbg, ubg=solver.ubg)
+    assert sol.iterations == solver.solver.stats()["iter_count"] > 0
+    np.testing.assert_array_equal(job.w, ref["x"].full().ravel())
+    assert sol.cost == float(ref["f"])
+    # the guess's roll-out through bound arrays is the model stepped by hand
+    X = [x_q]
+    for k in range(K):
+        X.append(np.asarray(controller.terms.f_z(X[-1], job.U[k])).ravel())
+    np.testing.assert_allclose(job.X, np.array(X), atol=1e-12)
+
+
 def test_horizon_search_keeps_the_cheapest_candidate_and_recentres(controller):
     x_q, x_m, u_m = paper_like_start(controller, behind=0.6, above=0.2)
     controller.reset(x_q, x_m, u_m, np.zeros(4))

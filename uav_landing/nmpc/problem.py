@@ -60,6 +60,36 @@ def weight_vector(w: CostWeights, u_B: Sequence[float], marker_margin_px: float,
                      w.marker_view_penalty, marker_margin_px, marker_size_m / 2.0], dtype=float)
 
 
+class BufferedCall:
+    """A CasADi Function evaluated in place on numpy arrays bound to it once.
+
+    A keyword or positional call converts each numpy argument to a DM and each result back,
+    element by element through SWIG: measured, 0.74 ms of a 6.3 ms solve, and 0.3 ms of the
+    0.56 ms the guess's roll-out took. Through CasADi's FunctionBuffer the Function reads
+    :attr:`inputs` and writes :attr:`outputs` (dense, column-major) directly, with the same
+    results to the last bit, and, like a keyword call, lets go of Python's lock while it runs.
+    One instance serves one caller at a time.
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._buffer, self._evaluate = function.buffer()
+        n_in, n_out = function.n_in(), function.n_out()
+        self.inputs = {function.name_in(i): np.zeros(function.nnz_in(i)) for i in range(n_in)}
+        self.outputs = {function.name_out(i): np.zeros(function.nnz_out(i)) for i in range(n_out)}
+        for i in range(n_in):
+            self._buffer.set_arg(i, memoryview(self.inputs[function.name_in(i)]))
+        for i in range(n_out):
+            self._buffer.set_res(i, memoryview(self.outputs[function.name_out(i)]))
+
+    def __call__(self) -> None:
+        self._evaluate()
+
+    def stats(self) -> dict[str, Any]:
+        """The last evaluation's statistics (a solver's return status, iterations, ...)."""
+        return self._buffer.stats()
+
+
 @dataclass
 class PlatformPrediction:
     """The platform over the horizon k = 0..K, from the mobile robot's model with u_m held."""
@@ -216,14 +246,9 @@ class CostTerms:
             P = ca.SX.sym("P", NP_STAGE, K - 1)
             X = self.f_z.mapaccum(K)(x0, Us)
             lam = self.g_c.map(K - 1)(X[:, 1:], P)
-            self._rollouts[key] = ca.Function("rollout_clearance", [x0, Us, P], [ca.horzcat(x0, X), lam])
+            self._rollouts[key] = ca.Function("rollout_clearance", [x0, Us, P], [ca.horzcat(x0, X), lam],
+                                              ["x_q0", "U", "P"], ["X", "g_c"])
         return self._rollouts[key]
-
-    def rollout_clearance(self, x_q0: np.ndarray, U: np.ndarray, pred: PlatformPrediction) -> tuple[np.ndarray, np.ndarray]:
-        """x_q(0..K) under U (K, 4) and g_c(x_q(k)) for k = 2..K, in one CasADi call."""
-        K = len(U)
-        X, lam = self.rollout_clearance_function(K)(x_q0, np.asarray(U).T, pred.table[2:K + 1].T)
-        return X.full().T, lam.full().ravel()
 
     def rollout_cost(self, K: int, x_q0: np.ndarray, u_q0: np.ndarray, pred: PlatformPrediction,
                      d_init: float) -> tuple[float, np.ndarray]:
@@ -340,11 +365,13 @@ class InnerSolver:
         sizes += [NZ, s_K.shape[0]]
         self._offsets = np.concatenate([[0], np.cumsum(sizes)])
         self._index()
-        terms.rollout_clearance_function(K)  # built here, not in the first period of a flight
+        # built here, not in the first period of a flight
+        self._rollout = BufferedCall(terms.rollout_clearance_function(K))
         self._nlp, self._equality, self._jit = nlp, equality, jit
         self.compiled_now = False
         if build:
             self.solver = self._make_solver()
+            self._bind_buffers()
 
     def _options(self) -> dict[str, Any]:
         st, backend = self.settings, self.backend
@@ -371,6 +398,13 @@ class InnerSolver:
             solver, self.compiled_now = cached_nlpsol(self.name, self.backend, self._nlp, self._options())
             return solver
         return ca.nlpsol(self.name, self.backend, self._nlp, self._options())
+
+    def _bind_buffers(self) -> None:
+        """The solver's arguments as arrays bound once; the bounds never change."""
+        self._call = BufferedCall(self.solver)
+        x_in = self._call.inputs
+        x_in["lbx"][:], x_in["ubx"][:] = -np.inf, np.inf
+        x_in["lbg"][:], x_in["ubg"][:] = self.lbg, self.ubg
 
     # -- flat vector <-> trajectories ------------------------------------------------------
     def _index(self) -> None:
@@ -415,7 +449,14 @@ class InnerSolver:
         wv = terms.weight_vector(d_init)
         p = np.concatenate([x_q0, u_q0, [w_a, w_v], wv, pred.table[:K + 1].ravel()])
         U = np.vstack([u_q0, V_guess])  # u_q(0..K)
-        X, lam = terms.rollout_clearance(x_q0, U[:K], pred)
+        # x_q(0..K) under u_q(0..K-1) and g_c(x_q(k)) for k = 2..K, column-major in and out
+        roll = self._rollout
+        roll.inputs["x_q0"][:] = x_q0
+        roll.inputs["U"][:] = U[:K].ravel()
+        roll.inputs["P"][:] = pred.table[2:K + 1].ravel()
+        roll()
+        X = roll.outputs["X"].reshape(K + 1, NX).copy()
+        lam = roll.outputs["g_c"].copy()
         Z = np.hstack([X, U[:K + 1]])
         S = np.zeros(K + 1)
         S[2:] = np.maximum(0.0, lam)
@@ -428,19 +469,22 @@ class InnerSolver:
     def run(self, job: "_Solve") -> "_Solve":
         """The solver itself: nothing but CasADi calls, which let go of Python's lock, so the
         candidates of a period run this side by side on threads without waiting on each other."""
-        w0 = job.w0
+        call = self._call
+        x0, out = call.inputs["x0"], call.outputs
+        x0[:] = job.w0
+        call.inputs["p"][:] = job.p
         while job.iterations < job.budget:
             try:
-                job.res = self.solver(x0=w0, p=job.p, lbg=self.lbg, ubg=self.ubg)
+                call()
             except RuntimeError as exc:  # evaluation errors inside the solver
                 job.error = str(exc)
                 return job
-            job.stats = self.solver.stats()
+            job.stats = call.stats()
             job.iterations += max(int(job.stats.get("iter_count", 0)), 1)
-            w0 = job.res["x"].full().ravel()
-            if job.stats.get("success", False) or not np.all(np.isfinite(w0)):
+            x0[:] = out["x"]  # a restart (the cold solve) goes on from the last iterate
+            if job.stats.get("success", False) or not np.all(np.isfinite(x0)):
                 break
-        job.w = w0
+        job.w, job.g, job.cost = out["x"].copy(), out["g"].copy(), float(out["f"][0])
         return job
 
     def finish(self, job: "_Solve") -> InnerSolution:
@@ -448,8 +492,7 @@ class InnerSolver:
         K = self.K
         if job.error is not None:
             return InnerSolution(K, job.X, job.U, np.inf, job.iterations, False, f"error: {job.error}")
-        g = job.res["g"].full().ravel()
-        cost = float(job.res["f"])
+        g, cost = job.g, job.cost
         violation = float(np.max(np.concatenate([[0.0], g - self.ubg, self.lbg - g])))
         Zs, _ = self.unpack(job.w)
         finite = bool(np.all(np.isfinite(job.w)) and np.isfinite(cost))
@@ -471,9 +514,10 @@ class _Solve:
     X: np.ndarray  # the rolled-out guess, returned as is if the solver raises
     U: np.ndarray
     iterations: int = 0
-    res: dict | None = None
     stats: dict = field(default_factory=dict)
     w: np.ndarray | None = None
+    g: np.ndarray | None = None
+    cost: float = np.inf
     error: str | None = None
 
 
