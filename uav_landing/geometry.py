@@ -7,6 +7,7 @@ right side down. Every function works on numpy arrays and on CasADi expressions.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -38,9 +39,20 @@ def rot_z(a: Any) -> Any:
 def euler_to_R(euler: Any) -> Any:
     """R(phi, theta, psi) = Rz(psi) Ry(theta) Rx(phi): body-to-world for ZYX Euler angles.
 
-    Written out rather than as a product so the symbolic graph stays small.
+    Written out rather than as a product so the symbolic graph stays small. One set of angles in
+    numpy goes through Python floats (the same expression): the plant, the sensors and both
+    UKFs call this tens of thousands of times a flight, and numpy's scalar functions made it
+    23 us a call.
     """
     o = ops_for(euler)
+    if o is NUMPY and np.ndim(euler) == 1:
+        f, t, p = np.asarray(euler, dtype=float).tolist()[:3]
+        cf, sf, ct, st, cp, sp = math.cos(f), math.sin(f), math.cos(t), math.sin(t), math.cos(p), math.sin(p)
+        return np.array([
+            cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
+            sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
+            -st, ct * sf, ct * cf,
+        ]).reshape(3, 3)
     cf, sf = o.cos(euler[0]), o.sin(euler[0])
     ct, st = o.cos(euler[1]), o.sin(euler[1])
     cp, sp = o.cos(euler[2]), o.sin(euler[2])

@@ -19,7 +19,11 @@ _CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
 
 def is_symbolic(*args: Any) -> bool:
     """True if any argument is a CasADi matrix (SX, MX or DM)."""
-    return any(isinstance(a, _CASADI_TYPES) for a in args)
+    # a loop, not any() over a generator: every model call asks, 1.5 us against 6
+    for a in args:
+        if isinstance(a, _CASADI_TYPES):
+            return True
+    return False
 
 
 def _np_vec(*xs: Any) -> np.ndarray:
