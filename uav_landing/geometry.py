@@ -42,25 +42,24 @@ def euler_to_R(euler: Any) -> Any:
     Written out rather than as a product so the symbolic graph stays small. One set of angles in
     numpy goes through Python floats (the same expression): the plant, the sensors and both
     UKFs call this tens of thousands of times a flight, and numpy's scalar functions made it
-    23 us a call.
+    13 us a call against 7.
     """
     o = ops_for(euler)
     if o is NUMPY and np.ndim(euler) == 1:
         f, t, p = np.asarray(euler, dtype=float).tolist()[:3]
-        cf, sf, ct, st, cp, sp = math.cos(f), math.sin(f), math.cos(t), math.sin(t), math.cos(p), math.sin(p)
-        return np.array([
-            cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf,
-            sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf,
-            -st, ct * sf, ct * cf,
-        ]).reshape(3, 3)
-    cf, sf = o.cos(euler[0]), o.sin(euler[0])
-    ct, st = o.cos(euler[1]), o.sin(euler[1])
-    cp, sp = o.cos(euler[2]), o.sin(euler[2])
-    return o.matrix([
+        rows = _R_rows(math.cos(f), math.sin(f), math.cos(t), math.sin(t), math.cos(p), math.sin(p))
+        return np.array(rows[0] + rows[1] + rows[2]).reshape(3, 3)
+    return o.matrix(_R_rows(o.cos(euler[0]), o.sin(euler[0]), o.cos(euler[1]), o.sin(euler[1]),
+                            o.cos(euler[2]), o.sin(euler[2])))
+
+
+def _R_rows(cf: Any, sf: Any, ct: Any, st: Any, cp: Any, sp: Any) -> list[list[Any]]:
+    """The rows of R(phi, theta, psi) from the cosines and sines of phi, theta and psi."""
+    return [
         [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
         [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
         [-st, ct * sf, ct * cf],
-    ])
+    ]
 
 
 def R_to_euler(R: Any) -> Any:

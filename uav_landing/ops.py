@@ -19,7 +19,7 @@ _CASADI_TYPES = (ca.SX, ca.MX, ca.DM)
 
 def is_symbolic(*args: Any) -> bool:
     """True if any argument is a CasADi matrix (SX, MX or DM)."""
-    # a loop, not any() over a generator: every model call asks, 1.5 us against 6
+    # a loop, not any() over a generator: every model call asks (ops_for 1.35 us against 1.9)
     for a in args:
         if isinstance(a, _CASADI_TYPES):
             return True
