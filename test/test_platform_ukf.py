@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from uav_landing.estimation import PlatformUKF
-from uav_landing.estimation.platform_ukf import x_m_of
+from uav_landing.estimation.platform_ukf import _log, x_m_of
 from uav_landing.estimation.timed_ukf import wrap
 from uav_landing.geometry import R_to_euler, axis_angle_to_R, rot_z
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
@@ -311,3 +311,80 @@ def test_quad_state_at_a_stamp_between_or_after_the_published_ones():
     assert h.at(0.5, 0.1) is None
     with pytest.raises(ValueError):
         QuadHistory(0)
+
+
+class _OnePointAtATime:
+    """UKF 2's models through the numpy code, one sigma point after the other: the reference for
+    the filter's CasADi functions mapped over all of them."""
+
+    def __init__(self, ukf):
+        self.ukf = ukf
+
+    def process(self, sigmas, dt):
+        def fx(s):
+            x1 = MobileRobotModel.step(x_m_of(s), s[6:8], dt)
+            return np.concatenate([x1[0:3], x1[6:9], s[6:8]])
+
+        return np.array([fx(s) for s in sigmas])
+
+    def _marker(self, s, x_q, R_ref):
+        P, R = self.ukf.marker_pose(s, np.asarray(x_q, dtype=float))
+        E = R_ref.T @ R
+        return np.concatenate([P, _log(E), [(np.trace(E) - 1.0) / 2.0]])
+
+    def marker(self, sigmas, x_q, R_ref):
+        return np.array([self._marker(s, x_q, R_ref) for s in sigmas])
+
+    def marker_over_attitude(self, s, X_q, R_ref):
+        return np.array([self._marker(s, x_q, R_ref) for x_q in X_q])
+
+    def range(self, sigmas, P_q):
+        return np.array([[self.ukf.range_below(s, P_q)[0]] for s in sigmas])
+
+    def robot(self, sigmas):
+        return np.array([x_m_of(s) for s in sigmas])
+
+    def platform(self, sigmas):
+        def g(s):
+            x_m = x_m_of(s)
+            P_p, R_p = self.ukf.geometry.pose(x_m)
+            return np.concatenate([P_p, R_to_euler(R_p), *self.ukf.geometry.velocity(x_m)])
+
+        return np.array([g(s) for s in sigmas])
+
+
+@pytest.mark.parametrize("yaw_std", [0.3, 1.1], ids=["sigma points near the mean", "some near pi from it"])
+def test_the_mapped_models_are_the_numpy_models_point_by_point(setup, params, model_params, yaw_std):
+    """Marker, range and output steps of the filter equal a filter evaluating each sigma point in
+    numpy; with a yaw std of 1.1 rad (the points lie sqrt(8) sigma out) some are turned almost pi from the prediction,
+    where the rotation vector needs scipy's form."""
+    geometry, camera = setup
+    ramp = attitude_on_ground(ground_normal(math.radians(13.0), 0.4), 0.3)
+    s0 = np.concatenate([[0.2, -0.1, 0.05], ramp, [0.25, 0.15]])
+    P0 = np.diag([0.1, 0.1, 0.05, 0.05, 0.05, yaw_std, 0.1, 0.1]) ** 2
+    size = model_params.platform.size_m
+    filters = [PlatformUKF(geometry, camera, params, s0, t0=0.0, P0=P0, platform_size=size) for _ in range(2)]
+    mapped, reference = filters
+    reference._batch = _OnePointAtATime(reference)
+    x_m = x_m_of(s0)
+    x_q = quad_pose(x_m, geometry, 0.0)
+    P_q = np.diag(np.r_[[0.01] * 6, [0.02, 0.02, 0.03], [0.01] * 3]) ** 2
+    P_pc, R_cp = reference.marker_pose(s0, x_q)
+    above = _over_platform(geometry, x_m, 0.15)
+    h = reference.range_below(s0, above[0:3])[0]
+    for ukf in filters:
+        assert ukf.update_marker(0.05, P_pc + 0.01, R_cp @ rot_z(0.02), x_q, P_q)
+        assert ukf.update_range(0.2, h + 0.01, above)
+    for a, b in zip(mapped.ukf.sigmas_f, reference.ukf.sigmas_f):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(mapped.state, reference.state, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(mapped.covariance, reference.covariance, rtol=0, atol=1e-10)
+    for name in ("robot_state", "platform_state", "inputs"):
+        for t in (None, 0.5):
+            for got, want in zip(getattr(mapped, name)(t), getattr(reference, name)(t)):
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-10, err_msg=name)
+    # and the case the second parameter is there for happened
+    sig = mapped.points.sigma_points(s0, P0)
+    R_ref = mapped.marker_pose(s0, x_q)[1]
+    near_pi = int(np.sum(mapped._batch.marker(sig, x_q, R_ref)[:, 6] < -0.99))
+    assert (near_pi > 0) == (yaw_std > 1.0)

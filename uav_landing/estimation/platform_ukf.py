@@ -34,8 +34,9 @@ The quadrotor estimate's uncertainty, a documented approximation:
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
+import casadi as ca
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints
 from scipy.spatial.transform import Rotation
@@ -43,7 +44,7 @@ from scipy.spatial.transform import Rotation
 from uav_landing.estimation.timed_ukf import TimedUKF, unscented_transform_rows
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
-from uav_landing.models.mobile_robot import range_to_platform
+from uav_landing.models.mobile_robot import range_to_plane, range_to_platform
 from uav_landing.params import PlatformEstimatorParams
 
 EULER_IDX = (3, 4, 5)
@@ -53,8 +54,8 @@ EULER_IDX = (3, 4, 5)
 RANGE_AFTER_MARKER_S = 0.1
 
 
-def x_m_of(s: np.ndarray) -> np.ndarray:
-    """x_m (12) of the filter state s = [P_m, euler_m, v, omega]."""
+def x_m_of(s: Any) -> Any:
+    """x_m (12) of the filter state s = [P_m, euler_m, v, omega] (numpy or CasADi)."""
     return MobileRobotModel.state(s[0:3], s[3:6], s[6:8])
 
 
@@ -66,6 +67,66 @@ def _log(R: np.ndarray) -> np.ndarray:
     th = np.arccos(min(c, 1.0))
     k = 0.5 + th * th / 12.0 if th < 1e-4 else th / (2.0 * np.sin(th))
     return k * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+# Where _log hands over to scipy; the batched measurement functions below fall back to it there.
+_LOG_NEAR_PI = -0.99
+
+
+def _log_expr(R: Any) -> tuple[Any, Any]:
+    """_log of a CasADi 3 x 3 R, and the cosine of its angle (the closed form only holds above
+    _LOG_NEAR_PI, which the caller checks)."""
+    c = (ca.trace(R) - 1.0) / 2.0
+    th = ca.acos(ca.fmin(ca.fmax(c, -1.0), 1.0))
+    k = ca.if_else(th < 1e-4, 0.5 + th * th / 12.0, th / (2.0 * ca.sin(ca.fmax(th, 1e-4))))
+    return k * ca.vertcat(R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]), c
+
+
+class _SigmaFunctions:
+    """UKF 2's models built once in CasADi from the same expressions as the numpy ones and mapped
+    over the sigma points, as UKF 1 does: one call per step instead of one per point. Sigma points
+    are rows, in and out.
+
+    One point at a time in numpy, a marker step (predict, the attitude's unscented transform,
+    update) took 10.1 ms and the outputs 5.4 ms, at 30 Hz half a core of a two-core machine that
+    also runs the controller; mapped, 2.0 and 0.7 ms (``benchmarks/bench_estimators.py``).
+    """
+
+    def __init__(self, geometry: PlatformGeometry, camera: CameraModel, n_sigma: int, n_attitude: int):
+        s, dt = ca.SX.sym("s", 8), ca.SX.sym("dt")
+        x_q, R_ref, P_q = ca.SX.sym("x_q", 12), ca.SX.sym("R_ref", 3, 3), ca.SX.sym("P_q", 3)
+        x_m = x_m_of(s)
+        x1 = MobileRobotModel.step(x_m, s[6:8], dt)
+        P_p, R_p = geometry.pose(x_m)
+        rotvec, c = _log_expr(R_ref.T @ (camera.pose(x_q)[1].T @ R_p))
+        V_p, omega_p = geometry.velocity(x_m)
+        marker = ca.Function("hx", [s, x_q, R_ref], [ca.vertcat(camera.point_in_camera(x_q, P_p), rotvec, c)])
+        self._process = ca.Function("fx", [s, dt], [ca.vertcat(x1[0:3], x1[6:9], s[6:8])]).map(n_sigma)
+        self._marker = marker.map(n_sigma)
+        self._marker_attitude = marker.map(n_attitude)
+        self._range = ca.Function("h_range", [s, P_q], [range_to_plane(P_q, P_p, R_p)]).map(n_sigma)
+        self._robot = ca.Function("x_m", [s], [x_m]).map(n_sigma)
+        self._platform = ca.Function("x_p", [s], [ca.vertcat(P_p, R_to_euler(R_p), V_p, omega_p)]).map(n_sigma)
+
+    def process(self, sigmas: np.ndarray, dt: float) -> np.ndarray:
+        return np.asarray(self._process(sigmas.T, dt)).T
+
+    def marker(self, sigmas: np.ndarray, x_q: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+        """[P_pc, rotation vector of R_ref^T R_cp, its cosine] per robot state, at one quadrotor state."""
+        return np.asarray(self._marker(sigmas.T, x_q, R_ref)).T
+
+    def marker_over_attitude(self, s: np.ndarray, X_q: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
+        """The same per quadrotor state (rows of X_q), at one robot state."""
+        return np.asarray(self._marker_attitude(s, X_q.T, R_ref)).T
+
+    def range(self, sigmas: np.ndarray, P_q: np.ndarray) -> np.ndarray:
+        return np.asarray(self._range(sigmas.T, P_q)).T
+
+    def robot(self, sigmas: np.ndarray) -> np.ndarray:
+        return np.asarray(self._robot(sigmas.T)).T
+
+    def platform(self, sigmas: np.ndarray) -> np.ndarray:
+        return np.asarray(self._platform(sigmas.T)).T
 
 
 class PlatformUKF(TimedUKF):
@@ -80,11 +141,13 @@ class PlatformUKF(TimedUKF):
         self.params = params
         p = params
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
-        super().__init__(self._fx_batch, s0, P0, t0, self._process_noise(p), p.sigma_points, EULER_IDX,
-                         p.late_tolerance_s)
+        super().__init__(lambda sigmas, dt: self._batch.process(sigmas, dt), s0, P0, t0,
+                         self._process_noise(p), p.sigma_points, EULER_IDX, p.late_tolerance_s)
         self.retune(p)
         sp = p.sigma_points
         self._attitude_points = MerweScaledSigmaPoints(3, sp.alpha, sp.beta, sp.kappa)
+        self._batch = _SigmaFunctions(geometry, camera, self.points.num_sigmas(),
+                                      self._attitude_points.num_sigmas())
         self.P_q_position = np.zeros((3, 3))
         """The quadrotor's position covariance at the last marker update (added to the world-frame outputs)."""
         self.last_marker_t = -np.inf
@@ -107,14 +170,6 @@ class PlatformUKF(TimedUKF):
         self.set_process_noise(self._process_noise(p), p.late_tolerance_s)
         std = np.concatenate([p.marker_position_std_m, [p.marker_rotation_std_rad] * 3])
         self._R_marker = np.diag(std ** 2)
-
-    @staticmethod
-    def _fx_batch(sigmas: np.ndarray, dt: float) -> np.ndarray:
-        def fx(s: np.ndarray) -> np.ndarray:
-            x1 = MobileRobotModel.step(x_m_of(s), s[6:8], dt)
-            return np.concatenate([x1[0:3], x1[6:9], s[6:8]])
-
-        return np.array([fx(s) for s in sigmas])
 
     def marker_pose(self, s: np.ndarray, x_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(P_pc, R_cp): the platform frame in the optical frame, for robot state s and quadrotor state x_q."""
@@ -141,16 +196,31 @@ class PlatformUKF(TimedUKF):
         x_q = np.asarray(x_q, dtype=float)
         R_ref = self.marker_pose(self.ukf.x, x_q)[1]
 
-        def hx(s: np.ndarray, x_q: np.ndarray = x_q) -> np.ndarray:
+        def hx_point(s: np.ndarray, x_q: np.ndarray) -> np.ndarray:
             P, R = self.marker_pose(s, x_q)
             return np.concatenate([P, _log(R_ref.T @ R)])
+
+        def checked(Z: np.ndarray, point: Callable[[int], np.ndarray]) -> np.ndarray:
+            # rows rotated near pi from the prediction need scipy's form (never in a sane flight)
+            for i in np.flatnonzero(Z[:, 6] < _LOG_NEAR_PI):
+                Z[i, :6] = point(i)
+            return Z[:, :6]
+
+        def hx(sigmas: np.ndarray) -> np.ndarray:
+            return checked(self._batch.marker(sigmas, x_q, R_ref), lambda i: hx_point(sigmas[i], x_q))
 
         R = self._R_marker if R_marker is None else np.asarray(R_marker, dtype=float)
         if P_q is not None:
             P_q = np.asarray(P_q, dtype=float)
-            R = R + self._attitude_noise(hx, x_q, P_q[6:9, 6:9])
+            att = self._attitude_points
+            X_q = np.tile(x_q, (att.num_sigmas(), 1))
+            X_q[:, 6:9] = att.sigma_points(x_q[6:9], P_q[6:9, 6:9])
+            Z = checked(self._batch.marker_over_attitude(self.ukf.x, X_q, R_ref),
+                        lambda i: hx_point(self.ukf.x, X_q[i]))
+            # the quadrotor's attitude error, carried through the measurement at the filter's mean
+            R = R + unscented_transform_rows(Z, att.Wm, att.Wc)[1]
         z = np.concatenate([np.asarray(P_pc, dtype=float), _log(R_ref.T @ np.asarray(R_cp, dtype=float))])
-        if not self._update("marker", z, R, hx):
+        if not self._update("marker", z, R, hx, rows=True):
             return False
         if P_q is not None:
             self.P_q_position = P_q[0:3, 0:3].copy()
@@ -185,41 +255,30 @@ class PlatformUKF(TimedUKF):
             self.dropped["range.off_platform"] += 1
             return False
 
-        def hx(s: np.ndarray) -> np.ndarray:
-            return np.array([self.range_below(s, P_q)[0]])
+        def hx(sigmas: np.ndarray) -> np.ndarray:
+            return self._batch.range(sigmas, P_q)
 
-        sig = self.ukf.sigmas_f
-        Z = np.array([hx(x) for x in sig])
+        Z = hx(self.ukf.sigmas_f)
         _, S = unscented_transform_rows(Z, self.ukf.Wm, self.ukf.Wc, np.array([[p.altitude_std_m ** 2]]))
         if (float(range_m) - h) ** 2 > p.altitude_gate_sigma ** 2 * float(S[0, 0]):
             self.dropped["range.gated"] += 1
             return False
-        return self._update("range", np.array([float(range_m)]), np.array([[p.altitude_std_m ** 2]]), hx)
-
-    def _attitude_noise(self, hx: Any, x_q: np.ndarray, P_att: np.ndarray) -> np.ndarray:
-        """Covariance of the predicted marker pose due to the quadrotor's attitude error alone."""
-        sig = self._attitude_points.sigma_points(x_q[6:9], P_att)
-        Z = np.array([hx(self.ukf.x, np.concatenate([x_q[0:6], e, x_q[9:12]])) for e in sig])
-        return unscented_transform_rows(Z, self._attitude_points.Wm, self._attitude_points.Wc)[1]
+        return self._update("range", np.array([float(range_m)]), np.array([[p.altitude_std_m ** 2]]), hx,
+                            rows=True)
 
     def _world(self, g: Any, angles: tuple[int, ...], t: float | None) -> tuple[np.ndarray, np.ndarray]:
-        y, P = self.transform(g, angles, t)
+        y, P = self.transform(g, angles, t, rows=True)
         P[0:3, 0:3] += self.P_q_position
         return y, P
 
     def robot_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """x_m = [P_m, V_m, euler_m, omega_mb] (12) and its covariance, world frame, at the filter's time or t."""
-        return self._world(x_m_of, (6, 7, 8), t)
+        return self._world(self._batch.robot, (6, 7, 8), t)
 
     def platform_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """[P_p, euler_p (ZYX of R_p), V_p (world), omega_p (platform frame)] (12), covariance; as robot_state."""
-        def g(s: np.ndarray) -> np.ndarray:
-            x_m = x_m_of(s)
-            P_p, R_p = self.geometry.pose(x_m)
-            return np.concatenate([P_p, R_to_euler(R_p), *self.geometry.velocity(x_m)])
-
-        return self._world(g, (3, 4, 5), t)
+        return self._world(self._batch.platform, (3, 4, 5), t)
 
     def inputs(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """u_m = [v, omega] and its covariance, at the filter's time or t."""
-        return self.transform(lambda s: s[6:8], (), t)
+        return self.transform(lambda sigmas: sigmas[:, 6:8], (), t, rows=True)

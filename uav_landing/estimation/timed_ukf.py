@@ -162,13 +162,20 @@ class TimedUKF:
         return True
 
     def _update(self, stream: str, z: np.ndarray, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray],
-                z_angles: Sequence[int] = ()) -> bool:
-        """filterpy's update; one that fails numerically is undone and counted."""
+                z_angles: Sequence[int] = (), rows: bool = False) -> bool:
+        """filterpy's update; one that fails numerically is undone and counted.
+
+        ``rows``: hx takes all sigma points at once (one per row) and returns one measurement per row.
+        """
         self.ukf.residual_z = angle_residual(z_angles) if z_angles else np.subtract
         self.ukf.z_mean = angle_mean(z_angles) if z_angles else None
         x, P = self.ukf.x.copy(), self.ukf.P.copy()
         try:
             with np.errstate(all="ignore"):
+                if rows:
+                    # filterpy asks hx for one sigma point after the other, in order
+                    Z = iter(hx(self.ukf.sigmas_f))
+                    hx = lambda _s: next(Z)  # noqa: E731
                 self.ukf.update(np.asarray(z, dtype=float), R=R, UT=unscented_transform_rows, hx=hx)
             self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
             ok = bool(np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P)))
@@ -183,11 +190,12 @@ class TimedUKF:
         return True
 
     def transform(self, g: Callable[[np.ndarray], np.ndarray], angles: Sequence[int] = (),
-                  t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  t: float | None = None, rows: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Mean and covariance of g(x) by the unscented transform, at the filter's time or predicted to a later t.
 
         Predicting here leaves the filter where it is: a caller can publish at its own clock
-        and still fuse measurements stamped before it (a camera's latency).
+        and still fuse measurements stamped before it (a camera's latency). ``rows``: g takes
+        all sigma points at once, as in :meth:`_update`.
         """
         x, P = self.ukf.x, self.ukf.P
         if t is not None and np.isfinite(t) and t > self.t:
@@ -196,7 +204,7 @@ class TimedUKF:
                                             self.points.Wm, self.points.Wc, np.diag(self._q * dt),
                                             self._mean, self._residual)
         sigmas = self.points.sigma_points(x, P)
-        Y = np.array([g(s) for s in sigmas])
+        Y = np.asarray(g(sigmas)) if rows else np.array([g(s) for s in sigmas])
         return unscented_transform_rows(Y, self.points.Wm, self.points.Wc, None,
                                         angle_mean(angles) if angles else None,
                                         angle_residual(angles) if angles else None)

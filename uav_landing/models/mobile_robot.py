@@ -76,10 +76,13 @@ class MobileRobotModel:
         return P, R0 @ Rz
 
     @staticmethod
-    def state(position: Any, euler: Any, u: Any) -> np.ndarray:
+    def state(position: Any, euler: Any, u: Any) -> Any:
         """A consistent state at a pose, moving with inputs u = [v, omega]."""
-        R = euler_to_R(np.asarray(euler, dtype=float))
-        return np.concatenate([position, R @ np.array([u[0], 0.0, 0.0]), euler, [0.0, 0.0, u[1]]])
+        o = ops_for(position, euler, u)
+        if o is NUMPY:
+            position, euler = np.asarray(position, dtype=float), np.asarray(euler, dtype=float)
+        R = euler_to_R(euler)
+        return o.concat(position, R @ o.vec(u[0], 0.0, 0.0), euler, o.vec(0.0, 0.0, u[1]))
 
 
 def ground_normal(slope: float, slope_heading: float) -> np.ndarray:
@@ -135,12 +138,18 @@ class PlatformGeometry:
         return P_p + c_land * R_p[:, 2]
 
 
+def range_to_plane(P_q: Any, P_p: Any, R_p: Any) -> Any:
+    """Distance along world -z from P_q to the platform's plane: P_q - h e3 lies in it."""
+    o = ops_for(P_q, P_p, R_p)
+    n = R_p[:, 2]
+    return o.dot(n, P_q - P_p) / n[2]
+
+
 def range_to_platform(P_q: np.ndarray, P_p: np.ndarray, R_p: np.ndarray,
                       half_size: np.ndarray, margin: float = 0.0) -> tuple[float, bool]:
     """(distance along world -z from P_q to the platform plane, whether that point lies on the
     platform, ``margin`` inside its rectangle): what the altimeter reads over the platform."""
-    n = R_p[:, 2]
-    h = float(n @ (P_q - P_p)) / n[2]  # P_q - h e3 lies in the plane
+    h = float(range_to_plane(P_q, P_p, R_p))
     foot = R_p.T @ (P_q - h * E3 - P_p)
     return h, bool(h >= 0.0 and np.all(np.abs(foot[:2]) <= np.asarray(half_size) - margin))
 
