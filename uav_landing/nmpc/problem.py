@@ -30,6 +30,7 @@ import numpy as np
 from uav_landing.collision import g_b, lambda_qp
 from uav_landing.geometry import euler_to_R
 from uav_landing.nmpc.jit import cache_path, cached_nlpsol
+from uav_landing.ops import BufferedCall
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry, QuadrotorModel
 from uav_landing.params import CostWeights, ModelParams, MpcParams, ParameterError, solver_compatibility
 
@@ -58,36 +59,6 @@ def weight_vector(w: CostWeights, u_B: Sequence[float], marker_margin_px: float,
     return np.array([*w.Q_A, *w.R_A, w.W_L, w.Q_L_position, w.Q_L_velocity, w.Q_L_alignment,
                      w.Q_L_rate, w.Q_lambda, w.slack_penalty, w.eps_cone, *u_B, w.position_huber_m,
                      w.marker_view_penalty, marker_margin_px, marker_size_m / 2.0], dtype=float)
-
-
-class BufferedCall:
-    """A CasADi Function evaluated in place on numpy arrays bound to it once.
-
-    A keyword or positional call converts each numpy argument to a DM and each result back,
-    element by element through SWIG: measured, 0.74 ms of a 6.3 ms solve, and 0.3 ms of the
-    0.56 ms the guess's roll-out took. Through CasADi's FunctionBuffer the Function reads
-    :attr:`inputs` and writes :attr:`outputs` (dense, column-major) directly, with the same
-    results to the last bit, and, like a keyword call, lets go of Python's lock while it runs.
-    One instance serves one caller at a time.
-    """
-
-    def __init__(self, function: ca.Function):
-        self.function = function
-        self._buffer, self._evaluate = function.buffer()
-        n_in, n_out = function.n_in(), function.n_out()
-        self.inputs = {function.name_in(i): np.zeros(function.nnz_in(i)) for i in range(n_in)}
-        self.outputs = {function.name_out(i): np.zeros(function.nnz_out(i)) for i in range(n_out)}
-        for i in range(n_in):
-            self._buffer.set_arg(i, memoryview(self.inputs[function.name_in(i)]))
-        for i in range(n_out):
-            self._buffer.set_res(i, memoryview(self.outputs[function.name_out(i)]))
-
-    def __call__(self) -> None:
-        self._evaluate()
-
-    def stats(self) -> dict[str, Any]:
-        """The last evaluation's statistics (a solver's return status, iterations, ...)."""
-        return self._buffer.stats()
 
 
 @dataclass
