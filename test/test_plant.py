@@ -9,7 +9,8 @@ import pytest
 from uav_landing.geometry import euler_to_R
 from uav_landing.models import QuadrotorModel
 from uav_landing.params import SuperellipsoidParams, load_sim_params
-from uav_landing.sim.plant import (GaussMarkovGust, Plant, contact_point, motors_off, true_quadrotor)
+from uav_landing.sim.plant import (CompiledStep, GaussMarkovGust, Plant, contact_point, motors_off,
+                                   true_quadrotor)
 from uav_landing.sim.scenario import ScenarioError, load_scenario, parse_scenario
 
 from conftest import CONFIG
@@ -79,6 +80,18 @@ def test_plant_parameters_are_the_mismatched_ones(model_params, sim_params):
     for name in ("mass", "Ixx", "Iyy", "Izz", "drag_linear", "drag_angular"):
         assert getattr(quad.body, name) != getattr(nominal.body, name), name
     assert (quad.dt, quad.integrator, quad.substeps) == (1.0 / sim_params.rate_hz, "rk4", 1)
+
+
+@pytest.mark.parametrize("off", [False, True], ids=["motors on", "motors off"])
+def test_the_compiled_step_is_the_models_numpy_step(model_params, sim_params, rng, off):
+    """What the plant integrates is the model's own RK4 step, whatever the state, command and wind."""
+    quad = true_quadrotor(model_params, sim_params)
+    quad = motors_off(quad) if off else quad
+    step = CompiledStep(quad)
+    for _ in range(20):
+        x = np.concatenate([rng.normal(0, 1, 3), rng.normal(0, 1, 3), rng.normal(0, 0.4, 3), rng.normal(0, 1, 3)])
+        u, wind = rng.uniform(-1, 1, 4), rng.normal(0, 1, 3)
+        np.testing.assert_allclose(step(x, u, wind), quad.step(x, u, wind=wind), rtol=1e-13, atol=1e-13)
 
 
 @pytest.mark.parametrize("case", ["paper", "steep", "turning", "climb", "sideways"])
