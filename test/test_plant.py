@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from uav_landing.geometry import euler_to_R
-from uav_landing.models import QuadrotorModel
+from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.params import SuperellipsoidParams, load_sim_params
-from uav_landing.sim.plant import (CompiledStep, GaussMarkovGust, Plant, contact_point, motors_off,
-                                   true_quadrotor)
+from uav_landing.sim.plant import (GaussMarkovGust, Plant, compiled_quad_step, compiled_robot_step, contact_point,
+                                   motors_off, true_quadrotor)
 from uav_landing.sim.scenario import ScenarioError, load_scenario, parse_scenario
 
 from conftest import CONFIG
@@ -83,15 +83,18 @@ def test_plant_parameters_are_the_mismatched_ones(model_params, sim_params):
 
 
 @pytest.mark.parametrize("off", [False, True], ids=["motors on", "motors off"])
-def test_the_compiled_step_is_the_models_numpy_step(model_params, sim_params, rng, off):
-    """What the plant integrates is the model's own RK4 step, whatever the state, command and wind."""
+def test_the_compiled_steps_are_the_models_numpy_steps(model_params, sim_params, rng, off):
+    """What the plant integrates is the models' own steps, whatever the state, command and wind."""
     quad = true_quadrotor(model_params, sim_params)
     quad = motors_off(quad) if off else quad
-    step = CompiledStep(quad)
+    step, robot_step = compiled_quad_step(quad), compiled_robot_step()
     for _ in range(20):
         x = np.concatenate([rng.normal(0, 1, 3), rng.normal(0, 1, 3), rng.normal(0, 0.4, 3), rng.normal(0, 1, 3)])
         u, wind = rng.uniform(-1, 1, 4), rng.normal(0, 1, 3)
         np.testing.assert_allclose(step(x, u, wind), quad.step(x, u, wind=wind), rtol=1e-13, atol=1e-13)
+        # the robot: turning, and straight (omega = 0 takes the arc's small-angle branch)
+        u_m, dt = np.array([rng.normal(0.3, 0.2), rng.choice([0.0, rng.normal(0, 0.5)])]), rng.uniform(1e-4, 0.1)
+        np.testing.assert_allclose(robot_step(x, u_m, dt), MobileRobotModel.step(x, u_m, dt), rtol=1e-13, atol=1e-13)
 
 
 @pytest.mark.parametrize("case", ["paper", "steep", "turning", "climb", "sideways"])

@@ -56,27 +56,46 @@ def motors_off(quad: QuadrotorModel) -> MotorsOffQuadrotor:
     return MotorsOffQuadrotor(quad.body, quad.gains, quad.dt, quad.integrator, quad.substeps)
 
 
+class InPlace:
+    """A CasADi Function called on numpy arrays through buffers bound once (:class:`BufferedCall`);
+    returns a copy of its first output."""
+
+    def __init__(self, function: ca.Function):
+        self._call = BufferedCall(function)
+        self._inputs = list(self._call.inputs.values())
+        self._output = next(iter(self._call.outputs.values()))
+
+    def __call__(self, *args: Any) -> np.ndarray:
+        for buffer, value in zip(self._inputs, args):
+            buffer[:] = value
+        self._call()
+        return self._output.copy()
+
+
 @functools.lru_cache(maxsize=16)
-def _step_function(quad: QuadrotorModel) -> ca.Function:
+def _quad_step_function(quad: QuadrotorModel) -> ca.Function:
     x, u, wind = ca.SX.sym("x", 12), ca.SX.sym("u", 4), ca.SX.sym("wind", 3)
     return ca.Function("plant_step", [x, u, wind], [quad.step(x, u, wind=wind)], ["x", "u", "wind"], ["x_next"])
 
 
-class CompiledStep:
-    """``quad.step(x, u, wind=wind)``, the same expressions built once in CasADi and called in place.
+@functools.lru_cache(maxsize=1)
+def _robot_step_function() -> ca.Function:
+    x, u, dt = ca.SX.sym("x", 12), ca.SX.sym("u", 2), ca.SX.sym("dt")
+    return ca.Function("robot_step", [x, u, dt], [MobileRobotModel.step(x, u, dt)], ["x", "u", "dt"], ["x_next"])
+
+
+def compiled_quad_step(quad: QuadrotorModel) -> InPlace:
+    """``quad.step(x, u, wind=wind)`` as ``f(x, u, wind)``: the same expressions, built once in CasADi.
 
     In numpy one RK4 step of the quadrotor took 0.7 ms, two thirds of a ROS-free flight's time at
     500 Hz; this takes 14 us, with results equal to about 1e-18.
     """
+    return InPlace(_quad_step_function(quad))
 
-    def __init__(self, quad: QuadrotorModel):
-        self._call = BufferedCall(_step_function(quad))
 
-    def __call__(self, x: np.ndarray, u: np.ndarray, wind: np.ndarray) -> np.ndarray:
-        inputs = self._call.inputs
-        inputs["x"][:], inputs["u"][:], inputs["wind"][:] = x, u, wind
-        self._call()
-        return self._call.outputs["x_next"].copy()
+def compiled_robot_step() -> InPlace:
+    """``MobileRobotModel.step(x, u, dt)`` as ``f(x, u, dt)``, likewise."""
+    return InPlace(_robot_step_function())
 
 
 def contact_point(x_q: np.ndarray, n: np.ndarray, se: SuperellipsoidParams) -> np.ndarray:
@@ -190,7 +209,13 @@ class Plant:
         self.se = self.model_params.superellipsoid
         self.quad = true_quadrotor(self.model_params, sim_params)
         self.quad_off = motors_off(self.quad)
-        self._step_on, self._step_off = CompiledStep(self.quad), CompiledStep(self.quad_off)
+        self._step_on, self._step_off = compiled_quad_step(self.quad), compiled_quad_step(self.quad_off)
+        self._robot_step = compiled_robot_step()
+        # what several checks of one physics step share, keyed by the state it was computed for
+        self._pose_key: bytes | None = None
+        self._pose: tuple[np.ndarray, np.ndarray] = (np.zeros(3), np.eye(3))
+        self._lambda_key: bytes | None = None
+        self._lambda = 0.0
         self.geometry = PlatformGeometry.from_params(scenario.platform)
         self.half_size = np.asarray(scenario.platform.size_m) / 2.0
         self.n_ground = scenario.ground_normal()
@@ -288,14 +313,22 @@ class Plant:
         self._queue.append((self._effective_step(t_issue), None))
 
     def platform_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.geometry.pose(self.x_m)
+        """P_p and R_p now (shared by the checks of a step: do not modify them)."""
+        key = self.x_m.tobytes()
+        if key != self._pose_key:
+            self._pose_key, self._pose = key, self.geometry.pose(self.x_m)
+        return self._pose
 
     def wind(self) -> np.ndarray:
         return self.wind_const + self.gust.value
 
     def lambda_platform(self) -> float:
-        P_p, R_p = self.platform_pose()
-        return float(lambda_qp(self.x_q, P_p, R_p[:, 2], self.se))
+        """lambda_qp of the superellipsoid against the platform's plane now (>= 0: touching or through)."""
+        key = self.x_q.tobytes() + self.x_m.tobytes()
+        if key != self._lambda_key:
+            P_p, R_p = self.platform_pose()
+            self._lambda_key, self._lambda = key, float(lambda_qp(self.x_q, P_p, R_p[:, 2], self.se))
+        return self._lambda
 
     def contact(self) -> Contact:
         """The touchdown quantities of the current state against the platform."""
@@ -322,7 +355,7 @@ class Plant:
         if not np.all(np.isfinite(self.x_q)):
             raise FloatingPointError(f"plant state not finite at t = {self.t:.3f} s")
         for u_m, dt in self.scenario.robot_pieces(self.t_scenario, self.t_scenario + self.h):
-            self.x_m = MobileRobotModel.step(self.x_m, u_m, dt)
+            self.x_m = self._robot_step(self.x_m, u_m, dt)
         self.i += 1
         self.u_m = self.scenario.robot_input(self.t_scenario)
         self.gust.step()
@@ -348,7 +381,7 @@ class Plant:
         centre = R_p.T @ (self.x_q[0:3] - P_p)
         # lambda_qp >= 0 also holds for a body wholly below the plane: only a centre above it
         # can touch the platform's top face.
-        if centre[2] > 0 and lambda_qp(self.x_q, P_p, n_p, self.se) >= 0:
+        if centre[2] > 0 and self.lambda_platform() >= 0:
             c = self.contact()
             if np.all(np.abs(c.point_platform) <= self.half_size):
                 return self._judge_contact(c)
