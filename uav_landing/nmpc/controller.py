@@ -24,7 +24,7 @@ import numpy as np
 from uav_landing.control import ControlOutput
 from uav_landing.models import MobileRobotModel, PlatformGeometry
 from uav_landing.nmpc.jit import cache_dir
-from uav_landing.nmpc.problem import CostTerms, InnerSolution, InnerSolver, compile_solver, predict_platform
+from uav_landing.nmpc.problem import CostTerms, InnerSolution, InnerSolver, PlatformPredictor, compile_solver
 from uav_landing.params import (InputBounds, ModelParams, MpcParams, ParameterError, load_model_params,
                                 load_mpc_params)
 
@@ -66,6 +66,7 @@ class NmpcController:
         self.u_B = np.array(model.input_bounds.u_B)
         self.c_land = model.superellipsoid.c
         K_max = mpc.horizon.K_max
+        self._predict = PlatformPredictor(self.geometry, self.dt, K_max, self.c_land)
         if mpc.solver.jit:
             self._compile_missing(range(2, K_max + 1))
         # Every inner NLP is built here, once; a period only fills in parameters and guesses.
@@ -144,7 +145,7 @@ class NmpcController:
         if not self._finite(x_q, x_m, u_m):
             raise ValueError("cannot start a manoeuvre from a non-finite state")
         K = max(self.K_mean, 2)
-        pred = predict_platform(x_m, u_m, self.geometry, self.dt, self.mpc.horizon.K_max, self.c_land)
+        pred = self._predict(x_m, u_m)
         guess = np.tile(self.u_applied, (K, 1))
         sol = self.solvers[K].solve(x_q, self.u_applied, pred, self._d_init(x_q, pred), guess,
                                     max_iter=self.mpc.solver.cold_max_iter)
@@ -161,7 +162,7 @@ class NmpcController:
         x_q, x_m, u_m = (np.asarray(a, dtype=float) for a in (x_q, x_m, u_m))
         x_q, x_m = self._at_command_time(x_q, x_m, u_m)
         K_max = self.mpc.horizon.K_max
-        pred = predict_platform(x_m, u_m, self.geometry, self.dt, K_max, self.c_land)
+        pred = self._predict(x_m, u_m)
         d_init = self._d_init(x_q, pred)
         best: InnerSolution | None = None
         candidates: dict[int, float] = {}

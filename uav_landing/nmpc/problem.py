@@ -70,11 +70,19 @@ class PlatformPrediction:
     P_target: np.ndarray   # (K+1, 3) where the quadrotor's centre sits when landed
     V_target: np.ndarray   # (K+1, 3) velocity of that point
     omega_p: np.ndarray    # (K+1, 3) platform angular velocity, world frame
+    table: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
-        # one row of NLP parameters per stage, in the order the problem reads them
-        self.table = np.hstack([self.P_p, self.R_p.transpose(0, 2, 1).reshape(-1, 9), self.P_target,
-                                self.V_target, self.omega_p])
+        # one row of NLP parameters per stage, in the order the problem reads them (R_p column-major)
+        if self.table is None:
+            self.table = np.hstack([self.P_p, self.R_p.transpose(0, 2, 1).reshape(-1, 9), self.P_target,
+                                    self.V_target, self.omega_p])
+
+    @classmethod
+    def from_table(cls, table: np.ndarray) -> "PlatformPrediction":
+        """The prediction whose parameter rows are ``table`` (K+1, NP_STAGE); the parts are views of it."""
+        return cls(table[:, 0:3], table[:, 3:12].reshape(-1, 3, 3).transpose(0, 2, 1), table[:, 12:15],
+                   table[:, 15:18], table[:, 18:21], table)
 
     def stage_params(self, k: int) -> np.ndarray:
         return self.table[k]
@@ -93,6 +101,37 @@ def predict_platform(x_m: np.ndarray, u_m: np.ndarray, geometry: PlatformGeometr
     # the landing target moves with the platform as a rigid body (8b)
     V_t = V_m + np.cross(omega_world, P_t - P_m)
     return PlatformPrediction(P_p, R_p, P_t, V_t, omega_world)
+
+
+class PlatformPredictor:
+    """:func:`predict_platform` for one geometry, period, horizon and c_land, built once in CasADi.
+
+    Each stage is (7) over k dt in one step (the arc is exact for u_m held) mapped through (8):
+    the same model expressions as the numpy prediction. That one cost 0.3-0.5 ms a period, in
+    the controller's thread before any candidate can start; this 0.03 ms.
+    """
+
+    def __init__(self, geometry: PlatformGeometry, dt: float, K: int, c_land: float):
+        x_m, u_m = ca.SX.sym("x_m", 12), ca.SX.sym("u_m", 2)
+        rows = []
+        for k in range(K + 1):
+            x_k = MobileRobotModel.step(x_m, u_m, k * dt)
+            P_p, R_p = geometry.pose(x_k)
+            V_p, omega_p = geometry.velocity(x_k)
+            omega_w = R_p @ omega_p
+            P_t = P_p + c_land * R_p[:, 2]
+            # the landing target moves with the platform as a rigid body (8b)
+            V_t = V_p + ca.cross(omega_w, P_t - P_p)
+            rows.append(ca.vertcat(P_p, ca.reshape(R_p, 9, 1), P_t, V_t, omega_w))
+        self.K = K
+        # stages as columns: column-major out, the table's rows
+        self._call = BufferedCall(ca.Function("predict_platform", [x_m, u_m], [ca.horzcat(*rows)],
+                                              ["x_m", "u_m"], ["table"]))
+
+    def __call__(self, x_m: np.ndarray, u_m: np.ndarray) -> PlatformPrediction:
+        self._call.inputs["x_m"][:], self._call.inputs["u_m"][:] = x_m, u_m
+        self._call()
+        return PlatformPrediction.from_table(self._call.outputs["table"].reshape(self.K + 1, NP_STAGE).copy())
 
 
 class CostTerms:
