@@ -91,10 +91,11 @@ def test_the_compiled_steps_are_the_models_numpy_steps(model_params, sim_params,
     for _ in range(20):
         x = np.concatenate([rng.normal(0, 1, 3), rng.normal(0, 1, 3), rng.normal(0, 0.4, 3), rng.normal(0, 1, 3)])
         u, wind = rng.uniform(-1, 1, 4), rng.normal(0, 1, 3)
-        np.testing.assert_allclose(step(x, u, wind), quad.step(x, u, wind=wind), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(step.evaluate(x, u, wind), quad.step(x, u, wind=wind), rtol=1e-13, atol=1e-13)
         # the robot: turning, and straight (omega = 0 takes the arc's small-angle branch)
         u_m, dt = np.array([rng.normal(0.3, 0.2), rng.choice([0.0, rng.normal(0, 0.5)])]), rng.uniform(1e-4, 0.1)
-        np.testing.assert_allclose(robot_step(x, u_m, dt), MobileRobotModel.step(x, u_m, dt), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(robot_step.evaluate(x, u_m, dt), MobileRobotModel.step(x, u_m, dt), rtol=1e-13,
+                                   atol=1e-13)
 
 
 @pytest.mark.parametrize("case", ["paper", "steep", "turning", "climb", "sideways"])

@@ -77,10 +77,10 @@ class BufferedCall:
 
     A keyword or positional call converts each numpy argument to a DM and each result back,
     element by element through SWIG: measured, 0.74 ms of a 6.3 ms solve, 0.3 ms of the 0.56 ms
-    the guess's roll-out took, and 0.1 of the 0.12 ms of the plant's RK4 step. Through CasADi's FunctionBuffer the Function reads
-    :attr:`inputs` and writes :attr:`outputs` (dense, column-major) directly, with the same
-    results to the last bit, and, like a keyword call, lets go of Python's lock while it runs.
-    One instance serves one caller at a time.
+    the guess's roll-out took, and 0.1 of the 0.12 ms of the plant's RK4 step. Through CasADi's
+    FunctionBuffer the Function reads :attr:`inputs` and writes :attr:`outputs` (dense,
+    column-major) directly, with the same results to the last bit, and, like a keyword call,
+    lets go of Python's lock while it runs. One instance serves one caller at a time.
     """
 
     def __init__(self, function: ca.Function):
@@ -96,6 +96,13 @@ class BufferedCall:
 
     def __call__(self) -> None:
         self._evaluate()
+
+    def evaluate(self, *args: Any) -> np.ndarray:
+        """Fill the inputs in order from ``args``, evaluate, and return a copy of the first output."""
+        for buffer, value in zip(self.inputs.values(), args):
+            buffer[:] = value
+        self._evaluate()
+        return next(iter(self.outputs.values())).copy()
 
     def stats(self) -> dict[str, Any]:
         """The last evaluation's statistics (a solver's return status, iterations, ...)."""

@@ -122,11 +122,9 @@ class QuadUKF(TimedUKF):
         f = self._f if self._driven else None
         g = np.array([0.0, 0.0, -self.model.body.gravity])
         for _ in range(n):
-            step = self._step_all
-            step.inputs["x"][:] = X.ravel(order="F")
-            step.inputs["u"][:], step.inputs["h"][:] = np.tile(self.u_q, X.shape[1]), h  # one per point
-            step()
-            X1 = step.outputs["x_next"].reshape(X.shape, order="F").copy()
+            # the mapped Function takes one u and h per point, all points column-major
+            X1 = self._step_all.evaluate(X.ravel(order="F"), np.tile(self.u_q, X.shape[1]), h).reshape(
+                X.shape, order="F")
             if f is not None:
                 # the model's attitude, the measured force: a = R f + g, with R averaged over the step
                 R = 0.5 * (np.asarray(euler_to_R(X[6:9])) + np.asarray(euler_to_R(X1[6:9])))  # 3 x 3 x n

@@ -129,9 +129,7 @@ class PlatformPredictor:
                                               ["x_m", "u_m"], ["table"]))
 
     def __call__(self, x_m: np.ndarray, u_m: np.ndarray) -> PlatformPrediction:
-        self._call.inputs["x_m"][:], self._call.inputs["u_m"][:] = x_m, u_m
-        self._call()
-        return PlatformPrediction.from_table(self._call.outputs["table"].reshape(self.K + 1, NP_STAGE).copy())
+        return PlatformPrediction.from_table(self._call.evaluate(x_m, u_m).reshape(self.K + 1, NP_STAGE))
 
 
 class CostTerms:

@@ -56,22 +56,6 @@ def motors_off(quad: QuadrotorModel) -> MotorsOffQuadrotor:
     return MotorsOffQuadrotor(quad.body, quad.gains, quad.dt, quad.integrator, quad.substeps)
 
 
-class InPlace:
-    """A CasADi Function called on numpy arrays through buffers bound once (:class:`BufferedCall`);
-    returns a copy of its first output."""
-
-    def __init__(self, function: ca.Function):
-        self._call = BufferedCall(function)
-        self._inputs = list(self._call.inputs.values())
-        self._output = next(iter(self._call.outputs.values()))
-
-    def __call__(self, *args: Any) -> np.ndarray:
-        for buffer, value in zip(self._inputs, args):
-            buffer[:] = value
-        self._call()
-        return self._output.copy()
-
-
 @functools.lru_cache(maxsize=16)
 def _quad_step_function(quad: QuadrotorModel) -> ca.Function:
     x, u, wind = ca.SX.sym("x", 12), ca.SX.sym("u", 4), ca.SX.sym("wind", 3)
@@ -84,18 +68,18 @@ def _robot_step_function() -> ca.Function:
     return ca.Function("robot_step", [x, u, dt], [MobileRobotModel.step(x, u, dt)], ["x", "u", "dt"], ["x_next"])
 
 
-def compiled_quad_step(quad: QuadrotorModel) -> InPlace:
-    """``quad.step(x, u, wind=wind)`` as ``f(x, u, wind)``: the same expressions, built once in CasADi.
+def compiled_quad_step(quad: QuadrotorModel) -> BufferedCall:
+    """``quad.step(x, u, wind=wind)`` as ``f.evaluate(x, u, wind)``: the same expressions, built once in CasADi.
 
     In numpy one RK4 step of the quadrotor took 0.7 ms, two thirds of a ROS-free flight's time at
     500 Hz; this takes 14 us, with results equal to about 1e-18.
     """
-    return InPlace(_quad_step_function(quad))
+    return BufferedCall(_quad_step_function(quad))
 
 
-def compiled_robot_step() -> InPlace:
-    """``MobileRobotModel.step(x, u, dt)`` as ``f(x, u, dt)``, likewise."""
-    return InPlace(_robot_step_function())
+def compiled_robot_step() -> BufferedCall:
+    """``MobileRobotModel.step(x, u, dt)`` as ``f.evaluate(x, u, dt)``, likewise."""
+    return BufferedCall(_robot_step_function())
 
 
 def contact_point(x_q: np.ndarray, n: np.ndarray, se: SuperellipsoidParams) -> np.ndarray:
@@ -349,13 +333,13 @@ class Plant:
                 self.motors_off_time = self.t_scenario
         wind = self.wind()
         if self.motors_on:
-            self.x_q = self._step_on(self.x_q, self.u_applied, wind)
+            self.x_q = self._step_on.evaluate(self.x_q, self.u_applied, wind)
         else:
-            self.x_q = self._step_off(self.x_q, np.zeros(4), wind)
+            self.x_q = self._step_off.evaluate(self.x_q, np.zeros(4), wind)
         if not np.all(np.isfinite(self.x_q)):
             raise FloatingPointError(f"plant state not finite at t = {self.t:.3f} s")
         for u_m, dt in self.scenario.robot_pieces(self.t_scenario, self.t_scenario + self.h):
-            self.x_m = self._robot_step(self.x_m, u_m, dt)
+            self.x_m = self._robot_step.evaluate(self.x_m, u_m, dt)
         self.i += 1
         self.u_m = self.scenario.robot_input(self.t_scenario)
         self.gust.step()
