@@ -107,3 +107,15 @@ class BufferedCall:
     def stats(self) -> dict[str, Any]:
         """The last evaluation's statistics (a solver's return status, iterations, ...)."""
         return self._buffer.stats()
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # the FunctionBuffer cannot be pickled: a copy binds arrays of its own, with the same values
+        return (_rebound, (self.function, self.inputs, self.outputs))
+
+
+def _rebound(function: ca.Function, inputs: dict[str, np.ndarray], outputs: dict[str, np.ndarray]) -> BufferedCall:
+    call = BufferedCall(function)
+    for mine, theirs in ((call.inputs, inputs), (call.outputs, outputs)):
+        for name, values in theirs.items():
+            mine[name][:] = values
+    return call

@@ -45,6 +45,7 @@ from uav_landing.estimation.timed_ukf import TimedUKF, unscented_transform_rows
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
 from uav_landing.models.mobile_robot import range_to_plane, range_to_platform
+from uav_landing.ops import BufferedCall
 from uav_landing.params import PlatformEstimatorParams
 
 EULER_IDX = (3, 4, 5)
@@ -88,8 +89,9 @@ class _SigmaFunctions:
     are rows, in and out.
 
     One point at a time in numpy, a marker step (predict, the attitude's unscented transform,
-    update) took 10.1 ms and the outputs 5.4 ms, at 30 Hz half a core of a two-core machine that
-    also runs the controller; mapped, 2.0 and 0.7 ms (``benchmarks/bench_estimators.py``).
+    update) took 7.7-8.8 ms and the outputs 4.4-4.9 ms, at 30 Hz half a core of a two-core machine
+    that also runs the controller; mapped and called in place, 1.2-1.3 and 0.5 ms (the two
+    filters alternated in one process).
     """
 
     def __init__(self, geometry: PlatformGeometry, camera: CameraModel, n_sigma: int, n_attitude: int):
@@ -101,32 +103,47 @@ class _SigmaFunctions:
         rotvec, c = _log_expr(R_ref.T @ (camera.pose(x_q)[1].T @ R_p))
         V_p, omega_p = geometry.velocity(x_m)
         marker = ca.Function("hx", [s, x_q, R_ref], [ca.vertcat(camera.point_in_camera(x_q, P_p), rotvec, c)])
-        self._process = ca.Function("fx", [s, dt], [ca.vertcat(x1[0:3], x1[6:9], s[6:8])]).map(n_sigma)
-        self._marker = marker.map(n_sigma)
-        self._marker_attitude = marker.map(n_attitude)
-        self._range = ca.Function("h_range", [s, P_q], [range_to_plane(P_q, P_p, R_p)]).map(n_sigma)
-        self._robot = ca.Function("x_m", [s], [x_m]).map(n_sigma)
-        self._platform = ca.Function("x_p", [s], [ca.vertcat(P_p, R_to_euler(R_p), V_p, omega_p)]).map(n_sigma)
+
+        def over(f: ca.Function, n: int, *shared: int) -> BufferedCall:
+            # mapped over n points, the inputs in ``shared`` given once for all, called in place
+            # (the DM conversions of a plain call were a tenth of a marker step)
+            reduce_in = [i in shared for i in range(f.n_in())]
+            return BufferedCall(f.map(n, reduce_in, [False] * f.n_out()))
+
+        self._process = over(ca.Function("fx", [s, dt], [ca.vertcat(x1[0:3], x1[6:9], s[6:8])]), n_sigma, 1)
+        self._marker = over(marker, n_sigma, 1, 2)
+        self._marker_attitude = over(marker, n_attitude, 0, 2)
+        self._range = over(ca.Function("h_range", [s, P_q], [range_to_plane(P_q, P_p, R_p)]), n_sigma, 1)
+        self._robot = over(ca.Function("x_m", [s], [x_m]), n_sigma)
+        self._platform = over(ca.Function("x_p", [s], [ca.vertcat(P_p, R_to_euler(R_p), V_p, omega_p)]), n_sigma)
+
+    @staticmethod
+    def _rows(call: BufferedCall, points: int, *args: Any) -> np.ndarray:
+        """``call`` on the points that are the rows of ``args[points]``; the other arguments are the
+        shared ones. CasADi holds points as columns, column-major: the C-order ravel of the rows."""
+        n = len(args[points])
+        flat = (np.asarray(a, dtype=float).ravel(order="C" if i == points else "F") for i, a in enumerate(args))
+        return call.evaluate(*flat).reshape(n, -1)
 
     def process(self, sigmas: np.ndarray, dt: float) -> np.ndarray:
-        return np.asarray(self._process(sigmas.T, dt)).T
+        return self._rows(self._process, 0, sigmas, dt)
 
     def marker(self, sigmas: np.ndarray, x_q: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
         """[P_pc, rotation vector of R_ref^T R_cp, its cosine] per robot state, at one quadrotor state."""
-        return np.asarray(self._marker(sigmas.T, x_q, R_ref)).T
+        return self._rows(self._marker, 0, sigmas, x_q, R_ref)
 
     def marker_over_attitude(self, s: np.ndarray, X_q: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
         """The same per quadrotor state (rows of X_q), at one robot state."""
-        return np.asarray(self._marker_attitude(s, X_q.T, R_ref)).T
+        return self._rows(self._marker_attitude, 1, s, X_q, R_ref)
 
     def range(self, sigmas: np.ndarray, P_q: np.ndarray) -> np.ndarray:
-        return np.asarray(self._range(sigmas.T, P_q)).T
+        return self._rows(self._range, 0, sigmas, P_q)
 
     def robot(self, sigmas: np.ndarray) -> np.ndarray:
-        return np.asarray(self._robot(sigmas.T)).T
+        return self._rows(self._robot, 0, sigmas)
 
     def platform(self, sigmas: np.ndarray) -> np.ndarray:
-        return np.asarray(self._platform(sigmas.T)).T
+        return self._rows(self._platform, 0, sigmas)
 
 
 class PlatformUKF(TimedUKF):
