@@ -43,7 +43,7 @@ def to_stamp(header, t):
     set_stamp(header.stamp, t)
 
 
-def quad_msg(t, x_q, att_std=0.004):
+def quad_msg(t, x_q, att_std=0.004, height_std=0.01):
     msg = Odometry()
     to_stamp(msg.header, t)
     msg.header.frame_id, msg.child_frame_id = "odom", "ardrone_base_link"
@@ -53,7 +53,7 @@ def quad_msg(t, x_q, att_std=0.004):
     p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = quaternion_xyzw(R)
     v = R.T @ x_q[3:6]
     msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.linear.z = (float(a) for a in v)
-    msg.pose.covariance = [float(c) for c in np.diag([1e-4] * 3 + [att_std**2] * 3).ravel()]
+    msg.pose.covariance = [float(c) for c in np.diag([1e-4, 1e-4, height_std**2] + [att_std**2] * 3).ravel()]
     return msg
 
 
@@ -204,6 +204,33 @@ def test_converges_to_the_robots_inputs_and_coasts_through_marker_loss(rig, mode
     values = {kv.key: kv.value for kv in status.values}
     assert values["initialised"] == "True" and float(values["last_marker_age_s"]) > 0.5
     assert status.message.startswith("coasting")
+
+
+def test_waits_for_a_quad_height_that_has_seen_the_altimeter(rig, models):
+    """quad_estimator starts at height 0 (std 1 m) when no range came before its first IMU message.
+    Marker poses paired with that state would place the robot 1 m low: they are dropped until the
+    quad state's height is settled, and the filter then starts where the robot is."""
+    geometry, camera = models
+    params = rig.node.params
+    rng = np.random.default_rng(7)
+    x_m = MobileRobotModel.state(np.zeros(3), np.zeros(3), U)
+    t = T0
+    for k in range(6):  # 0.2 s of a quad estimate at z = 0, std 1 m, with the marker in view
+        if k:
+            x_m, t = MobileRobotModel.step(x_m, U, DT), t + DT
+        rig.set_time(t)
+        x_q = quad_pose(x_m, geometry, t)
+        unsettled = x_q.copy()
+        unsettled[2] = 0.0
+        rig.send_quad(quad_msg(t, unsettled, height_std=1.0))
+        rig.send_marker(marker_msg(t, *marker(camera, geometry, x_q, x_m, params, rng), params))
+    assert rig.node.ukf is None and rig.node.rejected["marker.quad_unsettled"] == 6
+    t, x_m = drive(rig, models, 0.5, t_start=t + DT, x_m=MobileRobotModel.step(x_m, U, DT))
+    ukf = rig.node.ukf
+    assert ukf is not None and ukf.accepted["marker"] == 15
+    # started from the first settled pair: the robot within a few cm, not a metre below
+    assert np.linalg.norm(ukf.robot_state()[0][0:3] - x_m[0:3]) < 0.05
+    assert rig.node.get_parameter("max_quad_height_std_m").value == 0.2
 
 
 def test_malformed_inputs_are_dropped_and_counted(rig, models, model_params):

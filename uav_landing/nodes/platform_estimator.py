@@ -12,7 +12,11 @@ gating (stale / NaN / numerically rejected updates) live there.
   paired with the quad state at its stamp: interpolated between the states either side of it, or
   carried from the nearest one with its velocity and rates
   (:class:`uav_landing.estimation.quad_history.QuadHistory`). A marker pose without a quad state
-  within ``max_quad_state_gap_s`` of its stamp is dropped.
+  within ``max_quad_state_gap_s`` of its stamp is dropped, and so is one paired with a quad state
+  whose height std exceeds ``max_quad_height_std_m``: quad_estimator starts at the height of the
+  last altitude range before its first IMU message, 0 m (std 1 m) if none had come, and a graph
+  flight whose first marker pose met such a state started the robot 1 m low, then flew with a
+  robot velocity settled at 0 instead of 0.25 m/s and landed 25 cm from the target.
 - Altimeter: ``/ardrone/altitude`` (Range, the range along world -z to whatever is below). A
   range is fused once the marker is out of view, when the estimate puts the platform under the
   drone and the range passes the filter's gate (``PlatformUKF.update_range``): the height above
@@ -50,7 +54,7 @@ from uav_landing.estimation import PlatformUKF
 from uav_landing.estimation.quad_history import QuadHistory
 from uav_landing.geometry import E_inv, R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, PlatformGeometry
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, quaternion_xyzw,
                                       read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.params import CameraParams, PlatformEstimatorParams, PlatformParams, config_dir, read_ros_yaml
 
@@ -86,6 +90,11 @@ class PlatformEstimatorNode(Node):
         d("publish_rate_hz", 25.0, ParameterDescriptor(read_only=True, description="output rate [Hz]"))
         d("max_quad_state_gap_s", 0.2, ParameterDescriptor(
             description="[s] a marker pose is fused only with a quad state stamped this close to it"))
+        d("max_quad_height_std_m", 0.2, ParameterDescriptor(
+            description="[m] marker poses and ranges are fused only with a quad state whose height std "
+                        "is at most this: before its first altitude range quad_estimator holds the "
+                        "height it started with (0 m, std 1 m), and a robot placed from it is that far off",
+            floating_point_range=[float_range(0.001, 100.0)]))
         d("max_future_s", 1.0, ParameterDescriptor(
             description="[s] stamps further ahead of the node clock are malformed"))
         self.warner = ThrottledWarner(self.get_logger().warning)
@@ -175,9 +184,19 @@ class PlatformEstimatorNode(Node):
             return
         self._quad.add(t, x_q, P_q)
 
-    def _quad_at(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """The quad state at t, if one was buffered within max_quad_state_gap_s of it."""
-        return self._quad.at(t, float(self.get_parameter("max_quad_state_gap_s").value))
+    def _quad_at(self, t: float, stream: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """The quad state at t, if one was buffered within max_quad_state_gap_s of it and its
+        height is settled (max_quad_height_std_m); else None, the drop counted for ``stream``."""
+        quad = self._quad.at(t, float(self.get_parameter("max_quad_state_gap_s").value))
+        if quad is None:
+            self._reject(f"{stream}.no_quad_state", f"dropped a {stream} at {t:.3f}: no quad state near its stamp")
+            return None
+        sd_z, limit = math.sqrt(max(quad[1][2, 2], 0.0)), float(self.get_parameter("max_quad_height_std_m").value)
+        if not sd_z <= limit:
+            self._reject(f"{stream}.quad_unsettled", f"dropped a {stream} at {t:.3f}: the quad state's height "
+                                                     f"std is {sd_z:.3f} m (max {limit:g})")
+            return None
+        return quad
 
     def _on_marker_cov(self, msg: PoseWithCovarianceStamped) -> None:
         self._fuse(msg.header, msg.pose.pose, np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6))
@@ -207,9 +226,8 @@ class PlatformEstimatorNode(Node):
             T = np.eye(6)
             T[3:, 3:] = R_cp.T
             R_marker = T @ cov @ T.T
-        quad = self._quad_at(t)
+        quad = self._quad_at(t, "marker")
         if quad is None:
-            self._reject("marker.no_quad_state", f"dropped a marker pose at {t:.3f}: no quad state near its stamp")
             return
         x_q, P_q = quad
         if self.ukf is None:
@@ -240,9 +258,8 @@ class PlatformEstimatorNode(Node):
             return
         if self.ukf is None:
             return
-        quad = self._quad_at(t)
+        quad = self._quad_at(t, "range")
         if quad is None:
-            self._reject("range.no_quad_state", f"dropped an altitude range at {t:.3f}: no quad state near its stamp")
             return
         self.ukf.update_range(t, r, quad[0])
 
