@@ -230,7 +230,7 @@ def test_waits_for_a_quad_height_that_has_seen_the_altimeter(rig, models):
     assert ukf is not None and ukf.accepted["marker"] == 15
     # started from the first settled pair: the robot within a few cm, not a metre below
     assert np.linalg.norm(ukf.robot_state()[0][0:3] - x_m[0:3]) < 0.05
-    assert rig.node.get_parameter("max_quad_height_std_m").value == 0.2
+    assert rig.node.get_parameter("max_quad_height_std_m").value == 0.5
 
 
 def test_malformed_inputs_are_dropped_and_counted(rig, models, model_params):

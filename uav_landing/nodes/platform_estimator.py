@@ -90,10 +90,12 @@ class PlatformEstimatorNode(Node):
         d("publish_rate_hz", 25.0, ParameterDescriptor(read_only=True, description="output rate [Hz]"))
         d("max_quad_state_gap_s", 0.2, ParameterDescriptor(
             description="[s] a marker pose is fused only with a quad state stamped this close to it"))
-        d("max_quad_height_std_m", 0.2, ParameterDescriptor(
+        d("max_quad_height_std_m", 0.5, ParameterDescriptor(
             description="[m] marker poses and ranges are fused only with a quad state whose height std "
                         "is at most this: before its first altitude range quad_estimator holds the "
-                        "height it started with (0 m, std 1 m), and a robot placed from it is that far off",
+                        "height it started with (0 m, std 1 m), and a robot placed from it is that far "
+                        "off. After it the std is a few cm over level ground and 0.23 m on the paper's "
+                        "13 deg ramp (the ground's height below an odom x known to 1 m)",
             floating_point_range=[float_range(0.001, 100.0)]))
         d("max_future_s", 1.0, ParameterDescriptor(
             description="[s] stamps further ahead of the node clock are malformed"))
