@@ -8,7 +8,7 @@ import pytest
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.models.mobile_robot import attitude_on_ground, ground_normal
 from uav_landing.nmpc import NmpcController
-from uav_landing.nmpc.problem import InnerSolution, InnerSolver, PlatformPredictor, predict_platform
+from uav_landing.nmpc.problem import InnerSolution, InnerSolver, predict_platform
 from uav_landing.params import ParameterError
 
 V_ROBOT = 0.25
@@ -220,22 +220,11 @@ def test_superellipse_with_fatrop_is_refused_with_the_reason(model_params, mpc_p
 
 
 @pytest.mark.parametrize("omega", [0.3, 0.0], ids=["turning", "straight"])
-def test_the_compiled_platform_prediction_is_the_numpy_one(controller, omega):
-    """What the controller predicts with (PlatformPredictor) is predict_platform, stage by stage."""
+def test_platform_prediction_is_the_robot_model_stepped_with_u_m_held(controller, omega):
+    """The prediction equals (7) stepped K times and mapped through (8); straight, the arc's
+    small-angle branch."""
     x_m = MobileRobotModel.state([0.3, -0.2, 0.05], attitude_on_ground(ground_normal(0.2, 1.0), 0.4), (0.4, omega))
     u_m = np.array([0.4, omega])
-    geo, dt = controller.geometry, controller.dt
-    want = predict_platform(x_m, u_m, geo, dt, 10, 0.075)
-    got = PlatformPredictor(geo, dt, 10, 0.075)(x_m, u_m)
-    np.testing.assert_allclose(got.table, want.table, rtol=0, atol=1e-12)
-    for name in ("P_p", "R_p", "P_target", "V_target", "omega_p"):
-        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=0, atol=1e-12, err_msg=name)
-
-
-def test_platform_prediction_is_the_robot_model_stepped_with_u_m_held(controller):
-    """The vectorised prediction equals (7) stepped K times and mapped through (8)."""
-    x_m = MobileRobotModel.state([0.3, -0.2, 0.05], attitude_on_ground(ground_normal(0.2, 1.0), 0.4), (0.4, 0.3))
-    u_m = np.array([0.4, 0.3])
     geo, dt = controller.geometry, controller.dt
     pred = predict_platform(x_m, u_m, geo, dt, 10, 0.075)
     x = x_m

@@ -60,22 +60,6 @@ class MobileRobotModel:
         return o.concat(P1, R1 @ o.vec(u[0], 0.0, 0.0), R_to_euler(R1), o.vec(0.0, 0.0, u[1]))
 
     @staticmethod
-    def arc(x: np.ndarray, u: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (N, 3) and orientations (N, 3, 3) at ``times`` for u held: :meth:`step`, vectorised."""
-        R0 = euler_to_R(np.asarray(x[6:9], dtype=float))
-        a = u[1] * np.asarray(times, dtype=float)
-        small = np.abs(a) < 1e-6
-        a_safe = np.where(small, 1.0, a)
-        S = np.where(small, 1.0 - a * a / 6.0, np.sin(a_safe) / a_safe)
-        C = np.where(small, a / 2.0, (1.0 - np.cos(a_safe)) / a_safe)
-        d = u[0] * np.asarray(times, dtype=float)
-        P = x[0:3] + (d * S)[:, None] * R0[:, 0] + (d * C)[:, None] * R0[:, 1]
-        c, s_ = np.cos(a), np.sin(a)
-        Rz = np.zeros((len(a), 3, 3))
-        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s_, s_, c, 1.0
-        return P, R0 @ Rz
-
-    @staticmethod
     def state(position: Any, euler: Any, u: Any) -> Any:
         """A consistent state at a pose, moving with inputs u = [v, omega]."""
         o = ops_for(position, euler, u)

@@ -88,27 +88,12 @@ class PlatformPrediction:
         return self.table[k]
 
 
-def predict_platform(x_m: np.ndarray, u_m: np.ndarray, geometry: PlatformGeometry, dt: float,
-                     K: int, c_land: float) -> PlatformPrediction:
-    """Propagate the robot with (7) and constant u_m, and map it to the platform with (8)."""
-    u_m = np.asarray(u_m, dtype=float)
-    P_m, R_m = MobileRobotModel.arc(np.asarray(x_m, dtype=float), u_m, dt * np.arange(K + 1))
-    R_p = R_m @ geometry.R_mp
-    P_p = P_m + R_m @ geometry.T_p
-    omega_world = u_m[1] * R_m[:, :, 2]  # the robot turns about its z axis, the ground normal
-    V_m = u_m[0] * R_m[:, :, 0]
-    P_t = P_p + c_land * R_p[:, :, 2]
-    # the landing target moves with the platform as a rigid body (8b)
-    V_t = V_m + np.cross(omega_world, P_t - P_m)
-    return PlatformPrediction(P_p, R_p, P_t, V_t, omega_world)
-
-
 class PlatformPredictor:
-    """:func:`predict_platform` for one geometry, period, horizon and c_land, built once in CasADi.
+    """The platform over the horizon for one geometry, period, horizon and c_land, built once in CasADi.
 
-    Each stage is (7) over k dt in one step (the arc is exact for u_m held) mapped through (8):
-    the same model expressions as the numpy prediction. That one cost 0.3-0.5 ms a period, in
-    the controller's thread before any candidate can start; this 0.03 ms.
+    Each stage is (7) over k dt in one step (the arc is exact for u_m held) mapped through (8),
+    from the models' own expressions. The numpy prediction it replaced cost 0.3-0.5 ms a period,
+    in the controller's thread before any candidate can start; this 0.03 ms.
     """
 
     def __init__(self, geometry: PlatformGeometry, dt: float, K: int, c_land: float):
@@ -130,6 +115,13 @@ class PlatformPredictor:
 
     def __call__(self, x_m: np.ndarray, u_m: np.ndarray) -> PlatformPrediction:
         return PlatformPrediction.from_table(self._call.evaluate(x_m, u_m).reshape(self.K + 1, NP_STAGE))
+
+
+def predict_platform(x_m: np.ndarray, u_m: np.ndarray, geometry: PlatformGeometry, dt: float,
+                     K: int, c_land: float) -> PlatformPrediction:
+    """Propagate the robot with (7) and constant u_m, and map it to the platform with (8), once
+    (a controller keeps its :class:`PlatformPredictor`)."""
+    return PlatformPredictor(geometry, dt, K, c_land)(np.asarray(x_m, dtype=float), np.asarray(u_m, dtype=float))
 
 
 class CostTerms:
