@@ -92,6 +92,15 @@ platform_estimator:
       altitude_std_m: 0.025
       altitude_gate_sigma: 3.0
       altitude_edge_margin_m: 0.05
+      # A marker pose is fused only if its innovation's squared Mahalanobis distance d2 (6 dof)
+      # is within 50: a consistent filter goes beyond that once in 2e8 poses (chi-square), and
+      # on test_platform_ukf's stream (mean d2 5.6-5.8, as chi-square's 6) at most 26.7; in
+      # four recorded paper flights (about 100 poses) d2 never exceeded 6.1. IPPE's mirrored
+      # pose or a 10 cm misdetection lies far beyond: unfused, the mirrored pose alone tilts the
+      # platform estimate by 12 deg. Half a second of nothing but gated poses means the filter
+      # is wrong (a start from a bad pose): it restarts from the next one.
+      marker_gate_chi2: 50.0
+      marker_gate_reset_s: 0.5
 
 sim_plant:
   ros__parameters:

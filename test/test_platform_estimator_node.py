@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Range
 
-from test_platform_ukf import marker, quad_pose
+from test_platform_ukf import _mirrored, marker, quad_pose
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
 from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
 from uav_landing.nodes.platform_estimator import PlatformEstimatorNode, quaternion_xyzw
@@ -204,6 +204,27 @@ def test_converges_to_the_robots_inputs_and_coasts_through_marker_loss(rig, mode
     values = {kv.key: kv.value for kv in status.values}
     assert values["initialised"] == "True" and float(values["last_marker_age_s"]) > 0.5
     assert status.message.startswith("coasting")
+
+
+def test_a_mirrored_marker_pose_is_gated_and_counted(rig, models):
+    geometry, camera = models
+    t, x_m = drive(rig, models, 2.0)
+    t += DT
+    x_m = MobileRobotModel.step(x_m, U, DT)
+    rig.set_time(t)
+    x_q = quad_pose(x_m, geometry, t)
+    rig.send_quad(quad_msg(t, x_q))
+    P_pc, R_cp = rig.node.ukf.marker_pose(np.concatenate([x_m[0:3], x_m[6:9], U]), x_q)
+    rig.send_marker(marker_msg(t, P_pc, _mirrored(P_pc, R_cp), rig.node.params))
+    assert rig.node.ukf.dropped == {"marker.gated": 1} and rig.node.ukf.accepted["marker"] == 60
+    rig.set_time(t + 1.1)  # /diagnostics comes at 1 Hz of the node's clock
+    assert rig.spin_until(lambda: rig.diagnostics and "filter.marker.gated: 1" in
+                          {kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}["dropped"])
+    values = {kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}
+    assert float(values["last_marker_d2"]) > rig.node.params.marker_gate_chi2
+    # and the next good poses are fused again
+    drive(rig, models, 0.5, t_start=t + 1.1 + DT, x_m=MobileRobotModel.step(x_m, U, 1.1 + DT), seed=4)
+    assert rig.node.ukf.accepted["marker"] == 75 and rig.node.ukf.dropped == {"marker.gated": 1}
 
 
 def test_waits_for_a_quad_height_that_has_seen_the_altimeter(rig, models):

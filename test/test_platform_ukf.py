@@ -10,6 +10,7 @@ marker poses with the noise of estimators.yaml, none from t = 6 s to 7 s. It sta
 """
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -388,3 +389,85 @@ def test_the_mapped_models_are_the_numpy_models_point_by_point(setup, params, mo
     R_ref = mapped.marker_pose(s0, x_q)[1]
     near_pi = int(np.sum(mapped._batch.marker(sig, x_q, R_ref)[:, 6] < -0.99))
     assert (near_pi > 0) == (yaw_std > 1.0)
+
+
+def _mirrored(P_pc, R_cp):
+    """IPPE's other solution for a square seen obliquely: its normal reflected about the line of sight."""
+    l = P_pc / np.linalg.norm(P_pc)
+    n = R_cp[:, 2]
+    n2 = 2.0 * (n @ l) * l - n
+    axis = np.cross(n, n2)
+    return axis_angle_to_R(axis, math.atan2(np.linalg.norm(axis), n @ n2)) @ R_cp
+
+
+def _seen_for(ukf, geometry, camera, params, rng, t0, t1, x_m0, s_offset=None):
+    """Fuse the noisy detector's poses of the robot (x_m0 at t0, driving u_m) over [t0, t1); returns x_m, x_q at t1."""
+    x_m = x_m0.copy()
+    accepted = 0
+    for k in range(round((t1 - t0) / DT)):
+        t = t0 + (k + 1) * DT
+        x_m = MobileRobotModel.step(x_m, u_m(t - DT), DT)
+        x_q = quad_pose(x_m, geometry, t)
+        accepted += ukf.update_marker(t, *marker(camera, geometry, x_q, x_m, params, rng), x_q)
+    return x_m, x_q, accepted
+
+
+def _robot_on_slope():
+    n = ground_normal(math.radians(10.0), math.radians(90.0))
+    return MobileRobotModel.state(np.zeros(3), attitude_on_ground(n, 0.0), u_m(0.0))
+
+
+@pytest.mark.parametrize("bad", ["mirrored", "10 cm aside"])
+def test_a_mirrored_or_displaced_marker_pose_is_not_fused(setup, params, bad):
+    geometry, camera = setup
+    rng = np.random.default_rng(5)
+    x_m = _robot_on_slope()
+    s0 = np.concatenate([x_m[0:3], x_m[6:9], u_m(0.0)])
+    ukf = PlatformUKF(geometry, camera, params, s0, t0=0.0)
+    x_m, x_q, accepted = _seen_for(ukf, geometry, camera, params, rng, 0.0, 1.0, x_m)
+    assert accepted == 30 and ukf.dropped == {}
+    t = 1.0 + DT
+    x_m = MobileRobotModel.step(x_m, u_m(1.0), DT)
+    x_q = quad_pose(x_m, geometry, t)
+    P_pc, R_cp = ukf.marker_pose(np.concatenate([x_m[0:3], x_m[6:9], u_m(t)]), x_q)
+    if bad == "mirrored":
+        R_cp = _mirrored(P_pc, R_cp)
+        assert np.degrees(np.arccos((np.trace(R_cp.T @ ukf.marker_pose(ukf.state, x_q)[1]) - 1) / 2)) > 20.0
+    else:
+        P_pc = P_pc + np.array([0.1, 0.0, 0.0])
+    ungated = copy.deepcopy(ukf)
+    ungated.params = dataclasses.replace(params, marker_gate_chi2=0.0)
+    before = ukf.platform_state()[0]
+    assert not ukf.update_marker(t, P_pc, R_cp, x_q)
+    assert ukf.dropped == {"marker.gated": 1} and ukf.last_marker_d2 > params.marker_gate_chi2
+    # without the gate that one pose throws the estimate: the mirrored one tilts the platform by
+    # about 12 deg and v by 0.1 m/s, the displaced one moves it by about 3.5 cm
+    assert ungated.update_marker(t, P_pc, R_cp, x_q)
+    after = ungated.platform_state()[0]
+    if bad == "mirrored":
+        assert np.max(np.abs(np.degrees(wrap(after[3:6] - before[3:6])))) > 5.0
+        assert abs(ungated.state[6] - ukf.state[6]) > 0.05
+    else:
+        assert np.linalg.norm(after[0:3] - before[0:3]) > 0.02
+    # the gated filter goes on with the good poses, as if the bad one had not come
+    x_m, x_q, accepted = _seen_for(ukf, geometry, camera, params, rng, t, t + 1.0, x_m)
+    assert accepted == 30 and ukf.dropped == {"marker.gated": 1}
+    e, s = outputs(ukf, x_m, geometry, t + 1.0)
+    assert np.all(np.abs(e) <= 3.0 * s), dict(zip(NAMES, (e / s).round(1)))
+
+
+def test_a_filter_that_gates_every_pose_for_the_reset_time_starts_again(setup, params):
+    geometry, camera = setup
+    rng = np.random.default_rng(6)
+    x_m = _robot_on_slope()
+    # a start 0.4 m off that the filter is sure of: every true pose is gated
+    s0 = np.concatenate([x_m[0:3] + [0.4, -0.2, 0.0], x_m[6:9], u_m(0.0)])
+    ukf = PlatformUKF(geometry, camera, params, s0, t0=0.0, P0=np.diag([0.01] * 3 + [0.01] * 3 + [0.05, 0.05]) ** 2)
+    x_m, x_q, accepted = _seen_for(ukf, geometry, camera, params, rng, 0.0, 2.0, x_m)
+    gated = ukf.dropped["marker.gated"]
+    # gated for marker_gate_reset_s (15 poses at 30 Hz), then a restart from the next pose
+    assert gated == round(params.marker_gate_reset_s / DT) and ukf.dropped["marker.gate_reset"] == 1
+    assert accepted == 60 - gated
+    e, s = outputs(ukf, x_m, geometry, 2.0)
+    assert np.all(np.abs(e[8:11]) < 0.03), e[8:11]  # the platform within 3 cm
+    assert np.all(np.abs(e) <= 3.0 * s), dict(zip(NAMES, (e / s).round(1)))

@@ -12,6 +12,10 @@ returns it: position P_pc = R_c^T (P_p - P_c) and rotation R_cp = R_c^T R_p, thr
 rotation enters as the rotation vector of R_ref^T R_cp, with R_ref the prediction at the mean:
 near zero for every sigma point, so plain subtraction and averaging hold.
 
+With ``marker_gate_chi2`` set, a pose whose innovation is far outside its covariance (IPPE's
+mirrored pose, a misdetection) is not fused; a stream of nothing but such poses for
+``marker_gate_reset_s`` means the filter is wrong, and it restarts from the pose.
+
 Second measurement, over the platform only: the altimeter's range along world -z from the
 quadrotor's centre down to the platform plane (DESIGN.md section 8), h = n_p . (P_q - P_p) / n_p,z.
 It is the drone's height above the surface it lands on, the one quantity the motors-off
@@ -169,6 +173,9 @@ class PlatformUKF(TimedUKF):
         """The quadrotor's position covariance at the last marker update (added to the world-frame outputs)."""
         self.last_marker_t = -np.inf
         """The stamp of the newest marker pose fused (ranges wait RANGE_AFTER_MARKER_S after it)."""
+        self.last_marker_d2 = np.nan
+        """The squared Mahalanobis distance of the last marker pose's innovation (with the gate on)."""
+        self._gated_since: float | None = None  # stamp of the first of the marker poses gated in a row
 
     @staticmethod
     def _process_noise(p: PlatformEstimatorParams) -> np.ndarray:
@@ -200,12 +207,13 @@ class PlatformUKF(TimedUKF):
         return P_c + R_c @ np.asarray(P_pc, dtype=float) - R_m @ self.geometry.T_p, R_to_euler(R_m)
 
     def update_marker(self, t: float, P_pc: Any, R_cp: Any, x_q: Any, P_q: Any = None,
-                      R_marker: Any = None) -> bool:
+                      R_marker: Any = None, _restarted: bool = False) -> bool:
         """Fuse a marker pose (P_pc [m], R_cp) taken at quadrotor estimate x_q with covariance P_q (12 x 12).
 
         ``R_marker``: the detector's own 6 x 6 covariance over [P_pc, rotation vector delta with
         R_true = R_cp exp([delta]x)] (the residual's space; ``MarkerObservation.covariance_local``);
-        by default the configured stds.
+        by default the configured stds. False: dropped (counted in ``dropped``), including a pose the
+        gate keeps out (:meth:`_gate`); ``_restarted`` is the gate's own call after a restart.
         """
         values = (P_pc, R_cp, x_q) + tuple(v for v in (P_q, R_marker) if v is not None)
         if not self._accept("marker", t, *values):
@@ -237,12 +245,59 @@ class PlatformUKF(TimedUKF):
             # the quadrotor's attitude error, carried through the measurement at the filter's mean
             R = R + unscented_transform_rows(Z, att.Wm, att.Wc)[1]
         z = np.concatenate([np.asarray(P_pc, dtype=float), _log(R_ref.T @ np.asarray(R_cp, dtype=float))])
-        if not self._update("marker", z, R, hx, rows=True):
+        Z = hx(self.ukf.sigmas_f)
+        if self.params.marker_gate_chi2 > 0.0 and not _restarted:
+            verdict = self._gate(t, z, Z, R)
+            if verdict == "gated":
+                return False
+            if verdict == "restart":
+                self.restart_from_marker(P_pc, R_cp, x_q)
+                return self.update_marker(t, P_pc, R_cp, x_q, P_q, R_marker, _restarted=True)
+        if not self._update("marker", z, R, lambda _sigmas: Z, rows=True):
             return False
         if P_q is not None:
             self.P_q_position = P_q[0:3, 0:3].copy()
         self.last_marker_t = max(self.last_marker_t, float(t))
         return True
+
+    def _gate(self, t: float, z: np.ndarray, Z: np.ndarray, R: np.ndarray) -> str:
+        """What to do with a marker pose z, given its sigma-point predictions Z and noise R: "fuse",
+        "gated" (counted in ``dropped``) or "restart".
+
+        A consistent filter sees a squared Mahalanobis distance d2 of the 6-dof innovation that is
+        chi-square with 6 degrees of freedom. What lies far beyond it is not noise: IPPE's mirrored
+        pose (the platform tilted the other way about the line of sight) or a misdetection, which
+        would otherwise throw the platform's tilt by degrees, its position by centimetres and v
+        with them.
+        After ``marker_gate_reset_s`` of nothing but gated poses it is the filter that is wrong
+        (a start from a bad pose): it restarts, as from a first detection, from this pose.
+        """
+        p = self.params
+        z_pred, S = unscented_transform_rows(Z, self.ukf.Wm, self.ukf.Wc, R)
+        nu = z - z_pred
+        try:
+            d2 = float(nu @ np.linalg.solve(S, nu))
+        except np.linalg.LinAlgError:
+            return "fuse"  # _update counts and undoes what cannot be fused
+        self.last_marker_d2 = d2
+        if not d2 > p.marker_gate_chi2:
+            self._gated_since = None
+            return "fuse"
+        if self._gated_since is None:
+            self._gated_since = t
+        if t - self._gated_since < p.marker_gate_reset_s:
+            self.dropped["marker.gated"] += 1
+            return "gated"
+        self._gated_since = None
+        self.dropped["marker.gate_reset"] += 1
+        return "restart"
+
+    def restart_from_marker(self, P_pc: Any, R_cp: Any, x_q: Any) -> None:
+        """Start again from the robot pose a marker pose implies, v and omega kept, with the initial std."""
+        P_m, euler_m = self.robot_pose_from_marker(P_pc, R_cp, x_q)
+        self.ukf.x = np.concatenate([P_m, euler_m, self.ukf.x[6:8]])
+        self.ukf.P = np.diag(np.asarray(self.params.initial_std, dtype=float) ** 2)
+        self.ukf.sigmas_f = self.points.sigma_points(self.ukf.x, self.ukf.P)
 
     def range_below(self, s: np.ndarray, P_q: np.ndarray) -> tuple[float, bool]:
         """(range along -z from P_q to the platform plane, whether the point below is on the platform

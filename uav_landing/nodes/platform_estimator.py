@@ -22,6 +22,9 @@ gating (stale / NaN / numerically rejected updates) live there.
   drone and the range passes the filter's gate (``PlatformUKF.update_range``): the height above
   the landing surface in the last tenths of a second. Ranges before initialisation, negative,
   non-finite or beyond the message's ``max_range`` are not fused.
+- A marker pose far outside the filter's prediction (``ukf.marker_gate_chi2``, IPPE's mirrored
+  pose or a misdetection) is not fused (``filter.marker.gated``); after ``ukf.marker_gate_reset_s``
+  of nothing but such poses the filter restarts from the next one (``filter.marker.gate_reset``).
 - Initialisation: from the first marker pose with a quad state paired to it, the robot's pose is
   ``robot_pose_from_marker`` (exact inversion of the measurement), v = omega = 0, P0 from
   ``ukf.initial_std``; the filter's clock starts at that image stamp. Nothing is published
@@ -315,7 +318,10 @@ class PlatformEstimatorNode(Node):
             ("ranges_received", self.ranges),
             ("ranges_fused", 0 if self.ukf is None else self.ukf.accepted["range"]),
             ("dropped", ", ".join(f"{k}: {n}" for k, n in sorted(dropped.items()))),
-            ("last_marker_age_s", f"{age:.3f}"), ("quad_states_buffered", len(self._quad)))]
+            ("last_marker_age_s", f"{age:.3f}"),
+            # against ukf.marker_gate_chi2: how close to the gate the poses come
+            ("last_marker_d2", f"{math.nan if self.ukf is None else self.ukf.last_marker_d2:.2f}"),
+            ("quad_states_buffered", len(self._quad)))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(array)
