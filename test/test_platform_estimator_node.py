@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Range
 
-from test_platform_ukf import _mirrored, marker, quad_pose
+from test_platform_ukf import mirrored, marker, quad_pose
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
 from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
 from uav_landing.nodes.platform_estimator import PlatformEstimatorNode, quaternion_xyzw
@@ -215,7 +215,7 @@ def test_a_mirrored_marker_pose_is_gated_and_counted(rig, models):
     x_q = quad_pose(x_m, geometry, t)
     rig.send_quad(quad_msg(t, x_q))
     P_pc, R_cp = rig.node.ukf.marker_pose(np.concatenate([x_m[0:3], x_m[6:9], U]), x_q)
-    rig.send_marker(marker_msg(t, P_pc, _mirrored(P_pc, R_cp), rig.node.params))
+    rig.send_marker(marker_msg(t, P_pc, mirrored(P_pc, R_cp), rig.node.params))
     assert rig.node.ukf.dropped == {"marker.gated": 1} and rig.node.ukf.accepted["marker"] == 60
     rig.set_time(t + 1.1)  # /diagnostics comes at 1 Hz of the node's clock
     assert rig.spin_until(lambda: rig.diagnostics and "filter.marker.gated: 1" in

@@ -391,7 +391,7 @@ def test_the_mapped_models_are_the_numpy_models_point_by_point(setup, params, mo
     assert (near_pi > 0) == (yaw_std > 1.0)
 
 
-def _mirrored(P_pc, R_cp):
+def mirrored(P_pc, R_cp):
     """IPPE's other solution for a square seen obliquely: its normal reflected about the line of sight."""
     l = P_pc / np.linalg.norm(P_pc)
     n = R_cp[:, 2]
@@ -400,8 +400,9 @@ def _mirrored(P_pc, R_cp):
     return axis_angle_to_R(axis, math.atan2(np.linalg.norm(axis), n @ n2)) @ R_cp
 
 
-def _seen_for(ukf, geometry, camera, params, rng, t0, t1, x_m0, s_offset=None):
-    """Fuse the noisy detector's poses of the robot (x_m0 at t0, driving u_m) over [t0, t1); returns x_m, x_q at t1."""
+def _seen_for(ukf, geometry, camera, params, rng, t0, t1, x_m0):
+    """Fuse the noisy detector's poses of the robot (x_m0 at t0, driving u_m) over (t0, t1]:
+    (x_m, x_q) at t1 and how many poses the filter took."""
     x_m = x_m0.copy()
     accepted = 0
     for k in range(round((t1 - t0) / DT)):
@@ -431,7 +432,7 @@ def test_a_mirrored_or_displaced_marker_pose_is_not_fused(setup, params, bad):
     x_q = quad_pose(x_m, geometry, t)
     P_pc, R_cp = ukf.marker_pose(np.concatenate([x_m[0:3], x_m[6:9], u_m(t)]), x_q)
     if bad == "mirrored":
-        R_cp = _mirrored(P_pc, R_cp)
+        R_cp = mirrored(P_pc, R_cp)
         assert np.degrees(np.arccos((np.trace(R_cp.T @ ukf.marker_pose(ukf.state, x_q)[1]) - 1) / 2)) > 20.0
     else:
         P_pc = P_pc + np.array([0.1, 0.0, 0.0])

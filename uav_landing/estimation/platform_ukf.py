@@ -207,14 +207,18 @@ class PlatformUKF(TimedUKF):
         return P_c + R_c @ np.asarray(P_pc, dtype=float) - R_m @ self.geometry.T_p, R_to_euler(R_m)
 
     def update_marker(self, t: float, P_pc: Any, R_cp: Any, x_q: Any, P_q: Any = None,
-                      R_marker: Any = None, _restarted: bool = False) -> bool:
+                      R_marker: Any = None) -> bool:
         """Fuse a marker pose (P_pc [m], R_cp) taken at quadrotor estimate x_q with covariance P_q (12 x 12).
 
         ``R_marker``: the detector's own 6 x 6 covariance over [P_pc, rotation vector delta with
         R_true = R_cp exp([delta]x)] (the residual's space; ``MarkerObservation.covariance_local``);
         by default the configured stds. False: dropped (counted in ``dropped``), including a pose the
-        gate keeps out (:meth:`_gate`); ``_restarted`` is the gate's own call after a restart.
+        gate keeps out (:meth:`_gate`).
         """
+        return self._update_marker(t, P_pc, R_cp, x_q, P_q, R_marker, self.params.marker_gate_chi2 > 0.0)
+
+    def _update_marker(self, t: float, P_pc: Any, R_cp: Any, x_q: Any, P_q: Any, R_marker: Any,
+                       gate: bool) -> bool:
         values = (P_pc, R_cp, x_q) + tuple(v for v in (P_q, R_marker) if v is not None)
         if not self._accept("marker", t, *values):
             return False
@@ -246,13 +250,13 @@ class PlatformUKF(TimedUKF):
             R = R + unscented_transform_rows(Z, att.Wm, att.Wc)[1]
         z = np.concatenate([np.asarray(P_pc, dtype=float), _log(R_ref.T @ np.asarray(R_cp, dtype=float))])
         Z = hx(self.ukf.sigmas_f)
-        if self.params.marker_gate_chi2 > 0.0 and not _restarted:
+        if gate:
             verdict = self._gate(t, z, Z, R)
             if verdict == "gated":
                 return False
-            if verdict == "restart":
+            if verdict == "restart":  # fused into the fresh start, without the gate
                 self.restart_from_marker(P_pc, R_cp, x_q)
-                return self.update_marker(t, P_pc, R_cp, x_q, P_q, R_marker, _restarted=True)
+                return self._update_marker(t, P_pc, R_cp, x_q, P_q, R_marker, gate=False)
         if not self._update("marker", z, R, lambda _sigmas: Z, rows=True):
             return False
         if P_q is not None:
