@@ -74,8 +74,12 @@ platform_estimator:
       process_noise_attitude: [0.02, 0.02, 0.01]
       # The robot's own trajectory changes v and omega without warning: a Pioneer accelerates
       # at about 0.3 m/s^2 and turns up to 100 deg/s; these random walks let the filter follow
-      # a step of 0.15 rad/s in omega within about a second.
-      process_noise_speed: 0.1
+      # a step of 0.15 rad/s in omega within about a second. v changes less often than the
+      # heading (every shipped scenario drives at one speed): 0.03 holds it steadier through the
+      # blind approach, where the platform is predicted from it (the along-track error replayed
+      # on 13 recorded paper flights: 1.1-1.3 cm RMS against 1.6-1.9 with 0.1); it follows a
+      # step of 0.1 m/s to 63 % in 0.8-1.0 s (0.1-0.6 s with 0.1; 30 Hz poses, five seeds).
+      process_noise_speed: 0.03
       process_noise_turn_rate: 0.1
       # The marker detector's noise (a 0.3 m marker at 1-2 m, IPPE square with sub-pixel
       # corners, DESIGN.md section 2: about 1 cm across the image, 2-3 cm in depth, a few
@@ -92,6 +96,14 @@ platform_estimator:
       altitude_std_m: 0.025
       altitude_gate_sigma: 3.0
       altitude_edge_margin_m: 0.05
+      # Off the platform, once the marker is out of view, a range is the drone's height above
+      # the ground the robot stands on (one plane under both, as quad_estimator's ground model
+      # assumes too): it ties the robot's height to the drone's through the blind approach. The
+      # clearance along the platform's normal at the four ticks before the last, the estimators
+      # replayed on 13 recorded paper flights: 0.96 cm RMS without, 0.82 with; with
+      # process_noise_speed 0.03 too, 0.70. 4 sigma keeps out the robot's body and the
+      # platform's edge (tens of cm shorter); 0 turns it off (a ground that is not one plane).
+      altitude_ground_gate_sigma: 4.0
       # A marker pose is fused only if its innovation's squared Mahalanobis distance d2 (6 dof)
       # is within 50: a consistent filter goes beyond that once in 2e8 poses (chi-square), and
       # on test_platform_ukf's stream (mean d2 5.6-5.8, as chi-square's 6) at most 26.7; in

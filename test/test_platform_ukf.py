@@ -19,9 +19,9 @@ import pytest
 from uav_landing.estimation import PlatformUKF
 from uav_landing.estimation.platform_ukf import _log, x_m_of
 from uav_landing.estimation.timed_ukf import wrap
-from uav_landing.geometry import R_to_euler, axis_angle_to_R, rot_z
+from uav_landing.geometry import R_to_euler, axis_angle_to_R, euler_to_R, rot_z
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
-from uav_landing.models.mobile_robot import attitude_on_ground, ground_normal
+from uav_landing.models.mobile_robot import attitude_on_ground, ground_normal, range_to_plane
 from uav_landing.params import PlatformEstimatorParams, load_group
 
 from conftest import CONFIG
@@ -242,11 +242,61 @@ def test_altimeter_ranges_over_the_platform_correct_the_height_above_it(setup, p
         ukf.ukf.x[6:8] = 0.0
         assert ukf.update_range(1e-3 * (k + 2), truth + rng.normal(0.0, 0.02), x_q)
     assert abs(height_error()) < 0.01
-    # nowhere near the platform: not fused, whatever the range
+    # nowhere near the platform: a range there is the ground's, and one that is not (the robot's
+    # body, 0.4 m nearer) is gated; without ground ranges neither is fused
     far = x_q.copy()
     far[0] -= 2.0
-    assert not ukf.update_range(0.1, 1.0, far)
+    ground = _ground_range(x_m_of(ukf.state), far[0:3])
+    assert not ukf.update_range(0.1, ground - 0.4, far)
+    assert ukf.dropped["range.ground_gated"] == 1
+    assert ukf.update_range(0.11, ground + 0.01, far) and ukf.accepted["range_ground"] == 1
+    ukf.params = dataclasses.replace(params, altitude_ground_gate_sigma=0.0)
+    assert not ukf.update_range(0.12, ground, far)
     assert ukf.dropped["range.off_platform"] == 1
+
+
+def _ground_range(x_m, P_q):
+    """What the sonar reads from P_q over the ground the robot x_m stands on."""
+    return float(range_to_plane(P_q, x_m[0:3], euler_to_R(x_m[6:9])))
+
+
+def _clearance(geometry, s, P_q):
+    """The quadrotor's distance from the platform plane along its normal, for robot state s."""
+    P_p, R_p = geometry.pose(x_m_of(s))
+    return float(R_p[:, 2] @ (P_q - P_p))
+
+
+@pytest.mark.parametrize("ground_ranges", [True, False])
+def test_ranges_to_the_ground_hold_the_platform_to_the_drone_through_the_blind_approach(
+        setup, params, model_params, ground_ranges):
+    """The marker is out of view and the estimate of the drone's height (UKF 1's) has drifted 2 cm
+    up: the platform, estimated relative to it, sits 1.7 cm too far along its normal. The sonar still
+    sees the ground the robot drives on: 0.5 s of its ranges (25 Hz, 2 cm noise) take the error below
+    7 mm; without them it stays."""
+    geometry, camera = setup
+    p = params if ground_ranges else dataclasses.replace(params, altitude_ground_gate_sigma=0.0)
+    ramp = attitude_on_ground(ground_normal(math.radians(13.0), 0.0), 0.0)
+    s_true = np.concatenate([[0.0, 0.0, 0.0], ramp, [0.25, 0.0]])
+    s_est = s_true.copy()
+    P0 = np.diag([0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.02, 0.02]) ** 2
+    ukf = PlatformUKF(geometry, camera, p, s_est, t0=0.0, P0=P0, platform_size=model_params.platform.size_m)
+    ukf.last_marker_t = -1.0  # the marker left the image a while ago
+    rng = np.random.default_rng(8)
+    x_m = x_m_of(s_true)
+    for k in range(1, 14):
+        t = k / 25.0
+        x_m = MobileRobotModel.step(x_m, s_true[6:8], 1.0 / 25.0)
+        P_p = geometry.pose(x_m)[0]
+        P_q = P_p + np.array([-1.0, 0.0, 0.5])  # behind and above the platform, over the ramp
+        truth = _ground_range(x_m, P_q)
+        x_q = np.concatenate([P_q + [0.0, 0.0, 0.02], np.zeros(9)])  # UKF 1's estimate, 2 cm high
+        assert ukf.update_range(t, truth + rng.normal(0.0, 0.02), x_q) == ground_ranges
+    s_now = np.concatenate([x_m[0:3], x_m[6:9], s_true[6:8]])
+    error = _clearance(geometry, ukf.state, x_q[0:3]) - _clearance(geometry, s_now, P_q)
+    if ground_ranges:
+        assert abs(error) < 0.007 and ukf.accepted["range_ground"] == 13  # 1.3-5.2 mm over 8 seeds
+    else:
+        assert abs(error) > 0.015 and ukf.dropped["range.off_platform"] == 13
 
 
 def test_altimeter_ranges_wait_for_the_marker_to_leave_the_image(setup, params, model_params):

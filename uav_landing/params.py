@@ -317,6 +317,7 @@ class PlatformEstimatorParams:
     altitude_std_m: float = spec("m", 1e-4, 1.0, "std of an /ardrone/altitude range to the platform plane")
     altitude_gate_sigma: float = spec("-", 0.0, 100.0, "a range further than this many sigma from the predicted range to the platform is the ground's and is not fused (0: altitude ranges are not fused)")
     altitude_edge_margin_m: float = spec("m", 0.0, 1.0, "a range is fused only when the point below the drone lies this far inside the platform's rectangle (at the estimate)")
+    altitude_ground_gate_sigma: float = spec("-", 0.0, 100.0, "where the platform is not under the drone, a range within this many sigma of the predicted height above the ground the robot stands on is fused as that (0: ranges off the platform are not fused)", default=0.0)
     marker_gate_chi2: float = spec("-", 0.0, 1e6, "a marker pose whose innovation has a squared Mahalanobis distance above this is not fused (a mirrored IPPE pose, a misdetection; 0: every pose is fused)", default=50.0)
     marker_gate_reset_s: float = spec("s", 0.0, 60.0, "after this long with nothing but gated marker poses the filter is wrong, not the poses: it restarts from the next one (0: at the first gated pose)", default=0.5)
 

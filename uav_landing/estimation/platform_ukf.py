@@ -46,7 +46,7 @@ from filterpy.kalman import MerweScaledSigmaPoints
 from scipy.spatial.transform import Rotation
 
 from uav_landing.estimation.timed_ukf import TimedUKF, unscented_transform_rows
-from uav_landing.geometry import R_to_euler
+from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
 from uav_landing.models.mobile_robot import range_to_plane, range_to_platform
 from uav_landing.ops import BufferedCall
@@ -118,6 +118,9 @@ class _SigmaFunctions:
         self._marker = over(marker, n_sigma, 1, 2)
         self._marker_attitude = over(marker, n_attitude, 0, 2)
         self._range = over(ca.Function("h_range", [s, P_q], [range_to_plane(P_q, P_p, R_p)]), n_sigma, 1)
+        # the robot's frame on the ground: its origin on the plane, its z the plane's normal
+        ground = range_to_plane(P_q, x_m[0:3], euler_to_R(x_m[6:9]))
+        self._ground = over(ca.Function("h_ground", [s, P_q], [ground]), n_sigma, 1)
         self._robot = over(ca.Function("x_m", [s], [x_m]), n_sigma)
         self._platform = over(ca.Function("x_p", [s], [ca.vertcat(P_p, R_to_euler(R_p), V_p, omega_p)]), n_sigma)
 
@@ -142,6 +145,9 @@ class _SigmaFunctions:
 
     def range(self, sigmas: np.ndarray, P_q: np.ndarray) -> np.ndarray:
         return self._rows(self._range, 0, sigmas, P_q)
+
+    def ground_range(self, sigmas: np.ndarray, P_q: np.ndarray) -> np.ndarray:
+        return self._rows(self._ground, 0, sigmas, P_q)
 
     def robot(self, sigmas: np.ndarray) -> np.ndarray:
         return self._rows(self._robot, 0, sigmas)
@@ -310,12 +316,16 @@ class PlatformUKF(TimedUKF):
                                  self.params.altitude_edge_margin_m)
 
     def update_range(self, t: float, range_m: float, x_q: Any) -> bool:
-        """Fuse an altimeter range [m] taken at quadrotor estimate x_q, if it is one to the platform.
+        """Fuse an altimeter range [m] taken at quadrotor estimate x_q: to the platform, or to the ground.
 
-        Returns False (counted in ``dropped`` as ``range.off_platform``, ``range.gated`` or
-        ``range.marker_in_view``) for a range taken where the estimate has no platform below the
-        drone, one too far from the predicted range to be the platform's, or one within
-        RANGE_AFTER_MARKER_S of the last marker pose.
+        Where the estimate puts the platform under the drone, the range is the height above the
+        platform plane (gated by ``altitude_gate_sigma``); elsewhere, with ``altitude_ground_gate_sigma``
+        set, the height above the ground the robot stands on (the plane through its origin, normal
+        to its z), gated by that: a range to the robot's body or the platform's edge is far shorter.
+        Returns False (counted in ``dropped`` as ``range.off_platform``, ``range.gated``,
+        ``range.ground_gated`` or ``range.marker_in_view``) for a range that is neither, or one
+        within RANGE_AFTER_MARKER_S of the last marker pose. Fused ones count in ``accepted`` as
+        ``range`` (platform) or ``range_ground``.
         """
         p = self.params
         if p.altitude_gate_sigma <= 0.0 or self.half_size is None:
@@ -326,21 +336,21 @@ class PlatformUKF(TimedUKF):
         if not self._accept("range", t, range_m, x_q):
             return False
         P_q = np.asarray(x_q, dtype=float)[0:3]
-        h, inside = self.range_below(self.ukf.x, P_q)
-        if not inside:
+        _, inside = self.range_below(self.ukf.x, P_q)
+        if inside:
+            stream, gate, h_rows = "range", p.altitude_gate_sigma, self._batch.range
+        elif p.altitude_ground_gate_sigma > 0.0:
+            stream, gate, h_rows = "range_ground", p.altitude_ground_gate_sigma, self._batch.ground_range
+        else:
             self.dropped["range.off_platform"] += 1
             return False
-
-        def hx(sigmas: np.ndarray) -> np.ndarray:
-            return self._batch.range(sigmas, P_q)
-
-        Z = hx(self.ukf.sigmas_f)
-        _, S = unscented_transform_rows(Z, self.ukf.Wm, self.ukf.Wc, np.array([[p.altitude_std_m ** 2]]))
-        if (float(range_m) - h) ** 2 > p.altitude_gate_sigma ** 2 * float(S[0, 0]):
-            self.dropped["range.gated"] += 1
+        R = np.array([[p.altitude_std_m ** 2]])
+        Z = h_rows(self.ukf.sigmas_f, P_q)
+        h, S = unscented_transform_rows(Z, self.ukf.Wm, self.ukf.Wc, R)
+        if (float(range_m) - float(h[0])) ** 2 > gate ** 2 * float(S[0, 0]):
+            self.dropped["range.gated" if inside else "range.ground_gated"] += 1
             return False
-        return self._update("range", np.array([float(range_m)]), np.array([[p.altitude_std_m ** 2]]), hx,
-                            rows=True)
+        return self._update(stream, np.array([float(range_m)]), R, lambda _sigmas: Z, rows=True)
 
     def _world(self, g: Any, angles: tuple[int, ...], t: float | None) -> tuple[np.ndarray, np.ndarray]:
         y, P = self.transform(g, angles, t, rows=True)

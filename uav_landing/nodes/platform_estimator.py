@@ -20,7 +20,9 @@ gating (stale / NaN / numerically rejected updates) live there.
 - Altimeter: ``/ardrone/altitude`` (Range, the range along world -z to whatever is below). A
   range is fused once the marker is out of view, when the estimate puts the platform under the
   drone and the range passes the filter's gate (``PlatformUKF.update_range``): the height above
-  the landing surface in the last tenths of a second. Ranges before initialisation, negative,
+  the landing surface in the last tenths of a second. Elsewhere (``ukf.altitude_ground_gate_sigma``)
+  a range is the height above the ground the robot drives on, which holds the robot's estimate to
+  the drone's through the blind approach. Ranges before initialisation, negative,
   non-finite or beyond the message's ``max_range`` are not fused.
 - A marker pose far outside the filter's prediction (``ukf.marker_gate_chi2``, IPPE's mirrored
   pose or a misdetection) is not fused (``filter.marker.gated``); after ``ukf.marker_gate_reset_s``
@@ -317,6 +319,7 @@ class PlatformEstimatorNode(Node):
             ("markers_accepted", 0 if self.ukf is None else self.ukf.accepted["marker"]),
             ("ranges_received", self.ranges),
             ("ranges_fused", 0 if self.ukf is None else self.ukf.accepted["range"]),
+            ("ground_ranges_fused", 0 if self.ukf is None else self.ukf.accepted["range_ground"]),
             ("dropped", ", ".join(f"{k}: {n}" for k, n in sorted(dropped.items()))),
             ("last_marker_age_s", f"{age:.3f}"),
             # against ukf.marker_gate_chi2: how close to the gate the poses come
