@@ -392,6 +392,9 @@ class _OnePointAtATime:
     def range(self, sigmas, P_q):
         return np.array([[self.ukf.range_below(s, P_q)[0]] for s in sigmas])
 
+    def ground_range(self, sigmas, P_q):
+        return np.array([[_ground_range(x_m_of(s), P_q)] for s in sigmas])
+
     def robot(self, sigmas):
         return np.array([x_m_of(s) for s in sigmas])
 
@@ -406,9 +409,9 @@ class _OnePointAtATime:
 
 @pytest.mark.parametrize("yaw_std", [0.3, 1.1], ids=["sigma points near the mean", "some near pi from it"])
 def test_the_mapped_models_are_the_numpy_models_point_by_point(setup, params, model_params, yaw_std):
-    """Marker, range and output steps of the filter equal a filter evaluating each sigma point in
-    numpy; with a yaw std of 1.1 rad (the points lie sqrt(8) sigma out) some are turned almost pi from the prediction,
-    where the rotation vector needs scipy's form."""
+    """Marker, range (platform and ground) and output steps of the filter equal a filter evaluating
+    each sigma point in numpy; with a yaw std of 1.1 rad (the points lie sqrt(8) sigma out) some are
+    turned almost pi from the prediction, where the rotation vector needs scipy's form."""
     geometry, camera = setup
     ramp = attitude_on_ground(ground_normal(math.radians(13.0), 0.4), 0.3)
     s0 = np.concatenate([[0.2, -0.1, 0.05], ramp, [0.25, 0.15]])
@@ -423,9 +426,12 @@ def test_the_mapped_models_are_the_numpy_models_point_by_point(setup, params, mo
     P_pc, R_cp = reference.marker_pose(s0, x_q)
     above = _over_platform(geometry, x_m, 0.15)
     h = reference.range_below(s0, above[0:3])[0]
+    behind = _over_platform(geometry, x_m, 0.5, along=-1.2)  # off the platform: the ground's range
+    g = _ground_range(x_m, behind[0:3])
     for ukf in filters:
         assert ukf.update_marker(0.05, P_pc + 0.01, R_cp @ rot_z(0.02), x_q, P_q)
-        assert ukf.update_range(0.2, h + 0.01, above)
+        assert ukf.update_range(0.2, g - 0.01, behind) and ukf.accepted["range_ground"] == 1
+        assert ukf.update_range(0.24, h + 0.01, above) and ukf.accepted["range"] == 1
     for a, b in zip(mapped.ukf.sigmas_f, reference.ukf.sigmas_f):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
     np.testing.assert_allclose(mapped.state, reference.state, rtol=0, atol=1e-10)
