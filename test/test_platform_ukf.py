@@ -347,8 +347,11 @@ def test_quad_state_at_a_stamp_between_or_after_the_published_ones():
         truth = _quad_trajectory(t)
         np.testing.assert_allclose(x[0:6], truth[0:6], atol=1e-12)
         np.testing.assert_allclose(wrap(x[6:9] - truth[6:9]), 0.0, atol=1e-3)  # linear between 20 ms
-        nearest = min(stamps[2:], key=lambda s: abs(s - t))
-        np.testing.assert_array_equal(P, np.eye(12) * (1.0 + nearest))
+        # the two states' covariances blended; their motion explains the step between them
+        t0 = max(s for s in stamps[2:] if s <= t)
+        w = (t - t0) / 0.02
+        if w > 1e-9:
+            np.testing.assert_allclose(P, np.eye(12) * (1.0 + t0 + 0.02 * w), rtol=1e-9, atol=1e-9)
     # 7 ms past the newest state (the image arrived first): position exact, angles to first order
     x, _ = h.at(0.227, 0.05)
     truth = _quad_trajectory(0.227)
@@ -362,6 +365,31 @@ def test_quad_state_at_a_stamp_between_or_after_the_published_ones():
     assert h.at(0.5, 0.1) is None
     with pytest.raises(ValueError):
         QuadHistory(0)
+
+
+def test_quad_state_between_the_filters_start_and_its_first_altitude_is_not_confident():
+    """UKF 1 starts at height 0 with a 1 m std and is at the true 1.05 m, 2.5 cm sure, one
+    altitude later. A marker pose stamped between them gets an interpolated height that is
+    tens of centimetres off: its std must say so, so that platform_estimator
+    (max_quad_height_std_m 0.5) does not start UKF 2 from it. Taking the nearer state's
+    covariance, as before, gave 2.5 cm for a height 0.32 m off."""
+    from uav_landing.estimation.quad_history import QuadHistory
+
+    h = QuadHistory(maxlen=10)
+    start, fused = np.zeros(12), np.zeros(12)
+    fused[2] = 1.05
+    h.add(0.72, start, np.diag([1.0] * 6 + [0.04] * 3 + [0.25] * 3))
+    P1 = np.diag([0.02 ** 2, 0.02 ** 2, 0.025 ** 2] + [0.01] * 3 + [1e-4] * 3 + [1e-3] * 3)
+    h.add(0.74, fused, P1)
+    h.add(0.76, fused, P1)
+    for t in (0.725, 0.734, 0.739):
+        x, P = h.at(t, 0.05)
+        error, std = abs(x[2] - 1.05), np.sqrt(P[2, 2])
+        assert error > 0.05 and std > error  # never surer than it is right
+        if error > 0.2:
+            assert std > 0.5
+    # between two consistent estimates (no step their velocities leave unexplained): P1 as is
+    np.testing.assert_allclose(h.at(0.75, 0.05)[1], P1)
 
 
 class _OnePointAtATime:

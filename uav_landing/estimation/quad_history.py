@@ -54,8 +54,14 @@ class QuadHistory:
         """(x_q, P_q) at time t, or None if no estimate lies within ``max_gap_s`` of it.
 
         Between two estimates at most ``max_gap_s`` apart: linear in time (Euler angles the short
-        way round). Otherwise from the nearest estimate, carried over the gap with its velocity and
-        body rates. The covariance is the nearest estimate's.
+        way round), with the covariance of a blend of the two, (1 - w) P0 + w P1 + w (1 - w) e e^T,
+        where e is the step from one to the other that their velocities and rates do not explain
+        (a measurement update, a filter's start). Without the last two terms a stamp just before
+        UKF 1's first altitude got the fused estimate's 2.5 cm height std for a height interpolated
+        70 % of the way from the start's 0 m to the true 1.05 m: a replayed paper flight's UKF 2
+        started 0.36 m off from that pose and then gated every good one as an outlier.
+        Otherwise from the nearest estimate, carried over the gap with its velocity and body
+        rates, with the nearest estimate's covariance.
         """
         if not self._t:
             return None
@@ -63,15 +69,22 @@ class QuadHistory:
         near = min((j for j in (i - 1, i) if 0 <= j < len(self._t)), key=lambda j: abs(self._t[j] - t))
         if abs(self._t[near] - t) > max_gap_s:
             return None
-        P = self._P[near].copy()
         if 0 < i < len(self._t) and self._t[i] - self._t[i - 1] <= max_gap_s:
             t0, t1 = self._t[i - 1], self._t[i]
             x0, x1 = self._x[i - 1], self._x[i].copy()
             x1[EULER] = x0[EULER] + wrap(x1[EULER] - x0[EULER])  # the short way round
             w = (t - t0) / (t1 - t0)
+            e = np.zeros_like(x0)
+            e[0:3] = x1[0:3] - x0[0:3] - 0.5 * (x0[3:6] + x1[3:6]) * (t1 - t0)
+            e[EULER] = x1[EULER] - x0[EULER] - 0.5 * (_euler_rates(x0) + _euler_rates(x1)) * (t1 - t0)
+            P = (1.0 - w) * self._P[i - 1] + w * self._P[i] + w * (1.0 - w) * np.outer(e, e)
             return (1.0 - w) * x0 + w * x1, P
         x = self._x[near].copy()
         dt = t - self._t[near]
         x[0:3] += x[3:6] * dt
-        x[EULER] += np.asarray(euler_rates(x[EULER], x[9:12]), dtype=float) * dt
-        return x, P
+        x[EULER] += _euler_rates(x) * dt
+        return x, self._P[near].copy()
+
+
+def _euler_rates(x_q: np.ndarray) -> np.ndarray:
+    return np.asarray(euler_rates(x_q[EULER], x_q[9:12]), dtype=float).reshape(3)
