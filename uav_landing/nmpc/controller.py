@@ -13,6 +13,7 @@ import dataclasses
 import multiprocessing
 import os
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -73,8 +74,10 @@ class NmpcController:
         self.solvers = {K: InnerSolver(self.terms, K, mpc, self.backend, jit=mpc.solver.jit)
                         for K in range(2, K_max + 1)}
         # The candidates of a period are independent NLPs with solvers of their own, and CasADi
-        # lets go of Python's lock while it solves: threads run them side by side.
-        self._pool = ThreadPoolExecutor(mpc.solver.threads, "nmpc") if mpc.solver.threads > 1 else None
+        # lets go of Python's lock while it solves: threads run them side by side. The calling
+        # thread is one of them (see step).
+        self._helpers = mpc.solver.threads - 1
+        self._pool = ThreadPoolExecutor(self._helpers, "nmpc") if self._helpers > 0 else None
         self.K_mean = mpc.horizon.K_init
         self.u_applied = HOVER.copy()
         # The command that flies until u_applied takes effect, command_latency_s into a period.
@@ -177,14 +180,7 @@ class NmpcController:
         # Only the solver calls go to the threads: the Python around them would hold the
         # interpreter's lock while the other thread waits for it between its CasADi calls.
         jobs = {K: self.solvers[K].prepare(x_q, self.u_applied, pred, d_init, guesses[K]) for K in guesses}
-        if self._pool is not None and len(jobs) > 1:
-            # longest first: with three candidates on two threads, the shortest then follows
-            # whichever of the two long ones ends first
-            by_length = sorted(jobs, reverse=True)
-            list(self._pool.map(lambda K: self.solvers[K].run(jobs[K]), by_length))
-        else:
-            for K in jobs:
-                self.solvers[K].run(jobs[K])
+        self._solve_all(jobs)
         solutions = {K: self.solvers[K].finish(jobs[K]) if K in jobs else roll_out(K) for K in Ks}
         for K, sol in solutions.items():  # in candidate order, so that ties go the same way
             candidates[K] = sol.cost if sol.usable else np.inf
@@ -208,6 +204,34 @@ class NmpcController:
                              best.cost, best.X, candidates)
 
     # -- helpers ---------------------------------------------------------------------------
+    def _solve_all(self, jobs: dict) -> None:
+        """Run the prepared solves, longest first, each on the next free thread, this one included.
+
+        The calling thread takes jobs as the helper threads do, instead of waking two pool
+        threads and waiting for them: paired over eight uav-landing-bench runs on two cores, the
+        period's median 10.5 against 11.3 ms (lower in 7 of 8), p95 17.0 against 17.6, max 19.4
+        against 20.2, with the same plans.
+        """
+        order = iter(sorted(jobs, reverse=True))
+        if self._pool is None or len(jobs) < 2:
+            for K in order:
+                self.solvers[K].run(jobs[K])
+            return
+        lock = threading.Lock()
+
+        def drain() -> None:
+            while True:
+                with lock:
+                    K = next(order, None)
+                if K is None:
+                    return
+                self.solvers[K].run(jobs[K])
+
+        helpers = [self._pool.submit(drain) for _ in range(min(self._helpers, len(jobs) - 1))]
+        drain()
+        for h in helpers:
+            h.result()
+
     def _check_latency(self, mpc: MpcParams) -> None:
         problem = latency_problem(mpc.horizon.command_latency_s, self.dt)
         if problem:
