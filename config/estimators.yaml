@@ -22,8 +22,9 @@ quad_estimator:
       # drag, 5-10 % gains) and gusts. Position: only what the velocity leaves out, which is
       # little with the accelerometer driving it. Replayed on 24 recorded paper flights, 0.005
       # instead of 0.02 puts the clearance along the platform's normal at the last four ticks
-      # 0.74-0.75 cm RMS from the truth against 0.78-0.81; flown, 17 of 24 paper flights touched
-      # down within 0.3 m/s against 15 of 34, and 13 of 24 met every figure of issue 4 against 13 of 34.
+      # 0.74-0.75 cm RMS from the truth against 0.78-0.81; flown, 23 of 34 paper flights touched
+      # down within 0.3 m/s against 15 of 34, 18 of 34 met every figure of issue 4 against 13,
+      # and on noise seeds 11-18 3 of 8 against 1 of 8 (docs/known_limitations.md).
       process_noise_position: [0.005, 0.005, 0.005]
       # Velocity: the drag acts on the airspeed, and the model knows no wind: 1 m/s of wind is
       # 0.45 m/s^2 unmodelled; with 0.1 the velocity then lags by 8 cm/s (3.8 sigma), with 0.3

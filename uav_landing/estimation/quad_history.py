@@ -56,10 +56,11 @@ class QuadHistory:
         Between two estimates at most ``max_gap_s`` apart: linear in time (Euler angles the short
         way round), with the covariance of a blend of the two, (1 - w) P0 + w P1 + w (1 - w) e e^T,
         where e is the step from one to the other that their velocities and rates do not explain
-        (a measurement update, a filter's start). Without the last two terms a stamp just before
-        UKF 1's first altitude got the fused estimate's 2.5 cm height std for a height interpolated
-        70 % of the way from the start's 0 m to the true 1.05 m: a replayed paper flight's UKF 2
-        started 0.36 m off from that pose and then gated every good one as an outlier.
+        (a measurement update, a filter's start). With the nearer estimate's covariance instead, a
+        stamp just before UKF 1's first altitude got the fused estimate's 2.5 cm height std for a
+        height interpolated 70 % of the way from the start's 0 m to the true 1.05 m: a replayed
+        paper flight's UKF 2 started 0.36 m off from that pose and then gated every good one as an
+        outlier.
         Otherwise from the nearest estimate, carried over the gap with its velocity and body
         rates, with the nearest estimate's covariance.
         """

@@ -75,7 +75,7 @@ class NmpcController:
                         for K in range(2, K_max + 1)}
         # The candidates of a period are independent NLPs with solvers of their own, and CasADi
         # lets go of Python's lock while it solves: threads run them side by side. The calling
-        # thread is one of them (see step).
+        # thread is one of them (_solve_all).
         self._helpers = mpc.solver.threads - 1
         self._pool = ThreadPoolExecutor(self._helpers, "nmpc") if self._helpers > 0 else None
         self.K_mean = mpc.horizon.K_init
