@@ -24,7 +24,7 @@ from std_msgs.msg import Int32, String
 
 from conftest import CONFIG
 
-from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, summary
+from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, rms_errors, summary
 from uav_landing.geometry import euler_to_R
 from uav_landing.models import PlatformGeometry
 from uav_landing.nodes.common import quaternion_xyzw
@@ -174,6 +174,29 @@ def test_summary_json_is_flight_metrics_of_the_same_log_exactly(tmp_path, landed
     assert expected["estimator"]["odom_offset_m"] == pytest.approx(ODOM)
     assert expected["estimator"]["quad_position_rms_m"] == pytest.approx(0.0, abs=1e-9)
     assert expected["estimator"]["platform_position_rms_m"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_an_estimate_before_the_filters_first_altitude_does_not_set_the_odom_offset(model_params):
+    # On a slow machine quad_estimator can start after the scenario's start: its first estimates
+    # say height 0 with a std of 1 m until the first altitude is fused (a CI run aligned on one
+    # and put every replayed figure 1.05 m off).
+    late = T0 + 0.03
+    events = []
+    for topic, msg in flight(model_params):
+        if topic == "/uav_landing/quad_state":
+            t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            if t < T0 - 1e-9:
+                continue
+            msg.pose.covariance[14] = 1.0 if t < late - 1e-9 else 0.23 ** 2
+            if t < late - 1e-9:
+                msg.pose.pose.position.z = 0.0
+        events.append((topic, msg))
+    log = fed(events)
+    m = flight_metrics(log, model_params, "synthetic")
+    assert m["estimator"]["odom_offset_m"] == pytest.approx(ODOM)
+    # the unsettled estimates still count in the RMS: they are what the filter said
+    assert 0.0 < m["estimator"]["quad_position_rms_m"] < 0.5
+    assert rms_errors(log.est_q, log.truth_q, T0 + FLIGHT, ODOM, late)[0] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_summary_md_has_the_metrics_table_the_stack_summary_and_links_to_every_figure(tmp_path, landed,

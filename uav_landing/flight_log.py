@@ -50,7 +50,9 @@ def _R(q) -> np.ndarray:
 
 def _odom_row(m) -> tuple:
     p, q, v, w = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear, m.twist.twist.angular
-    return (stamp_s(m.header.stamp), p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z)
+    var_z = m.pose.covariance[14]
+    std_z = math.sqrt(var_z) if math.isfinite(var_z) and var_z >= 0.0 else math.inf
+    return (stamp_s(m.header.stamp), p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z, std_z)
 
 
 class FlightLog:
@@ -58,7 +60,8 @@ class FlightLog:
 
     def __init__(self) -> None:
         self.truth_q: list[tuple] = []
-        """Rows (t, P, quaternion xyzw, body velocity, body rates) of /sim/quad_state; likewise the others."""
+        """Rows (t, P, quaternion xyzw, body velocity, body rates, height std) of
+        /sim/quad_state; likewise the others."""
         self.truth_m: list[tuple] = []
         self.est_q: list[tuple] = []
         self.est_m: list[tuple] = []
@@ -122,19 +125,31 @@ class FlightLog:
             self.outcome = {"kind": "invalid", "time": None, "reason": m.data}
 
 
+ALIGN_MAX_HEIGHT_STD_M = 0.5
+"""An estimate is aligned with the truth only once its height std is at most this (the default of
+platform_estimator's ``max_quad_height_std_m``: a filter that has fused a range says about
+0.23 m, the unknown surface under it; one that has not, 1 m). Its x and y stds say nothing here:
+odom's origin is wherever the filter started, 1 m std for ever."""
+
+
 def odom_offset(est: list[tuple], truth: list[tuple], t_from: float = 0.0) -> np.ndarray | None:
-    """World minus ``odom`` position at the first estimate from plant time ``t_from`` on with a
-    ground-truth sample within 10 ms.
+    """World minus ``odom`` position at the first estimate from plant time ``t_from`` on whose
+    height std is at most :data:`ALIGN_MAX_HEIGHT_STD_M` and with a ground-truth sample (likewise)
+    within 10 ms.
 
     quad_estimator puts its origin where the drone is when it starts, so its positions differ
-    from the sim's world by a constant offset. It is taken at the scenario's start (the
-    estimator has converged by then: it may start before any altitude range, at height 0);
-    the error after it is the estimator's own.
+    from the sim's world by a constant offset. It is taken at the scenario's start, but not from
+    an estimate that has not yet fused a range: a filter that starts before its first altitude
+    says height 0 with a std of 1 m, and on a slow machine that estimate can come after the
+    scenario's start (an offset 1 m off in height, and every figure after it). The error after
+    the offset is the estimator's own.
     """
     if not est or not truth:
         return None
-    T = np.array(sorted(truth))
-    for row in sorted(r for r in est if r[0] >= t_from):
+    T = np.array(sorted(r for r in truth if r[14] <= ALIGN_MAX_HEIGHT_STD_M))  # the truth may be another estimate
+    if not len(T):
+        return None
+    for row in sorted(r for r in est if r[0] >= t_from and r[14] <= ALIGN_MAX_HEIGHT_STD_M):
         j = int(np.argmin(np.abs(T[:, 0] - row[0])))
         if abs(T[j, 0] - row[0]) <= 0.01:
             return T[j, 1:4] - np.array(row[1:4])
