@@ -311,3 +311,27 @@ def test_lockstep_hold_releases_at_the_tick_that_issued_the_first_command(make_r
     tick.publish(_tick_msg(plant.t, 0.3))
     assert rig.spin_until(lambda: plant.i >= i_wait + n)
     assert plant.u_applied[2] == pytest.approx(0.3 * rig.sim.limits.euler_angle_max)
+
+def test_start_waits_for_the_subscribers_asked_for_then_publishes_from_t_0(make_rig):
+    # The probe's /ardrone/imu reader is one; the plant waits for a second, as the stack's plant
+    # waits for its recorder, and nothing (not even /clock) goes out before it.
+    rig = make_rig(real_time_factor=1.0, start_when_subscribed=["/ardrone/imu:2", "/clock:1"])
+    assert rig.spin_until(lambda: rig.sim.imu_pub.get_subscription_count() == 1)
+    rig.spin_until(lambda: False, 0.5)
+    assert rig.got["clock"] == [] and rig.got["imu"] == []
+    late = []
+    rig.probe.create_subscription(Imu, "/ardrone/imu", late.append, SENSOR_QOS)
+    assert rig.spin_until(lambda: len(rig.got["clock"]) > 5 and late)
+    assert t_of(rig.got["clock"][0]) == 0.0  # reliable: the very first one
+    assert t_of(late[0]) <= 0.02 and t_of(rig.got["imu"][0]) <= 0.02  # best effort may drop one
+
+
+def test_start_runs_anyway_after_the_timeout_and_refuses_a_bad_entry(make_rig):
+    rig = make_rig(real_time_factor=1.0, start_when_subscribed=["/ardrone/imu:5"], start_wait_timeout_s=0.3)
+    t0 = time.monotonic()
+    assert rig.spin_until(lambda: rig.got["clock"])
+    assert time.monotonic() - t0 >= 0.25 and t_of(rig.got["clock"][0]) == 0.0
+    for bad, why in ((["/ardrone/imu"], "not 'TOPIC:N'"), (["/ardrone/imu:two"], "not 'TOPIC:N'"),
+                     (["/ardrone/cmd_vel:1"], "not a topic sim_plant publishes")):
+        with pytest.raises(ValueError, match=why):
+            make_rig(start_when_subscribed=bad)

@@ -104,6 +104,12 @@ def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(
     live = {k: v for k, v in m.items() if k != "run"}
     assert json.loads((tmp_path / "flight" / "report" / "summary.json").read_text()) == live
     assert (tmp_path / "flight" / "report" / "inputs.png").stat().st_size > 10_000
+    # the bag holds the flight from the plant's first message (its start waits for the recorder)
+    from uav_landing.bag import reader
+
+    _, msgtype, _, raw = next(iter(reader.read_messages(tmp_path / "flight" / "bag", ["/clock"])))
+    first = reader.deserialize(msgtype, raw).clock
+    assert (first.sec, first.nanosec) == (0, 0)
     from uav_landing.report import main as report_main
 
     assert report_main([str(tmp_path / "flight" / "bag"), "-o", str(tmp_path / "again")]) == 0

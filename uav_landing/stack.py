@@ -182,11 +182,13 @@ class Processes:
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: list[Any] = []
 
-    def start(self, name: str) -> subprocess.Popen:
+    def start(self, name: str, extra_params: Path | None = None) -> subprocess.Popen:
         exe = executable_dir() / name
         if not exe.exists():
             raise FileNotFoundError(f"no executable {exe}")
         cmd = [str(exe), "--ros-args", "--params-file", str(self.params_file)]
+        if extra_params is not None:
+            cmd += ["--params-file", str(extra_params)]
         if name != PLANT:
             cmd += ["-p", "use_sim_time:=true"]
         log = open(self.log_dir / f"{name}.log", "wb")
@@ -256,6 +258,38 @@ def recorded_topics(images: bool = False) -> dict[str, str]:
     from uav_landing.bag.topics import GRAPH_TOPICS
 
     return {t: m for t, m in GRAPH_TOPICS.items() if images or t != "/ardrone/front/image_raw"}
+
+
+PLANT_TOPICS = ("/clock", "/ardrone/imu", "/ardrone/altitude", "/ardrone/velocity", "/ardrone/front/image_raw",
+                "/ardrone/front/camera_info", "/pioneer/odom", "/sim/quad_state", "/sim/platform_state", "/sim/outcome")
+"""What sim_plant publishes: its start waits for their subscribers (sim_plant start_when_subscribed)."""
+
+
+def plant_subscribers(node, names: Sequence[str]) -> dict[str, int] | None:
+    """Subscriptions on :data:`PLANT_TOPICS` in the graph as ``node`` sees it: the nodes ``names``
+    and ``node``'s own. None until every node of ``names`` is discovered with its subscriptions.
+
+    sim_plant starts only when its publishers have matched this many (start_when_subscribed).
+    Else a subscriber discovered late, the runner's recorder above all (it took up to 4 s to
+    discover sim_plant), misses the first messages: 36 of 80 bags began after quad_estimator had
+    started on messages the bag does not hold, so their replays started the filter elsewhere
+    (one CI run's replay ended 1.05 m from the flight's estimate).
+    """
+    counts = dict.fromkeys(PLANT_TOPICS, 0)
+    for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(), node.get_namespace()):
+        if topic in counts:
+            counts[topic] += 1
+    for name in names:
+        try:
+            subs = node.get_subscriber_names_and_types_by_node(name, "/")
+        except Exception:  # NodeNameNonExistentError: not discovered yet
+            return None
+        if not subs:
+            return None
+        for topic, _ in subs:
+            if topic in counts:
+                counts[topic] += 1
+    return {t: n for t, n in counts.items() if n}
 
 
 def _subscribe_log(node, log: FlightLog, skip: set[str] = frozenset()) -> None:
@@ -356,8 +390,19 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             procs.start(name)
         client = node.create_client(Trigger, "/nmpc_controller/start")
         spin_until(client.service_is_ready, "/nmpc_controller/start", min(deadline, time.monotonic() + 900.0))
+        waiting: dict[str, dict[str, int] | None] = {"counts": None}
+
+        def discovered() -> bool:
+            waiting["counts"] = plant_subscribers(node, NODES)
+            return waiting["counts"] is not None
+
+        spin_until(discovered, "every node's subscriptions", min(deadline, time.monotonic() + 60.0))
         info["nodes_ready_s"] = time.monotonic() - t0
-        procs.start(PLANT)
+        info["plant_waits_for"] = waiting["counts"]
+        plant_params = work / "sim_plant_start.yaml"
+        plant_params.write_text(yaml.safe_dump({PLANT: {"ros__parameters": {"start_when_subscribed": [
+            f"{t}:{n}" for t, n in waiting["counts"].items()]}}}))
+        procs.start(PLANT, plant_params)
         info["pids"] = {n: p.pid for n, p in procs.procs.items()}
         # Not the ground truth too: the runner's own discovery of sim_plant took up to 4 s
         # (sim time running), and the scenario means the flight to start at once.

@@ -26,6 +26,11 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   operator's emergency cut must), which at a period's start is when the tick would. Once the node
   flies on its own (motors cut, or landing) no command can change the plant, so it runs freely,
   paced as in free run.
+- Start (``start_when_subscribed``, default empty): the plant can wait at t = 0, publishing
+  nothing, not even ``/clock``, until its publishers have the subscribers a harness expects
+  (uav-landing-stack passes every subscription it discovered in the graph, its recorder's
+  included), so that the first message of every stream reaches them all: a recorder that
+  discovered the plant late held bags whose replays started the filters elsewhere.
 - Hold (``hold_until_command``, default on): until the first ``/ardrone/cmd_vel`` that is not
   hover, the drone is held on station at the scenario's start relative to the moving platform
   (:meth:`Plant.hold_step`), as an operator would hold it before starting the landing. Time runs
@@ -61,8 +66,9 @@ import time
 import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, Imu, Range
@@ -145,6 +151,16 @@ class SimPlant(Node):
             floating_point_range=[float_range(1.0, 10000.0)], **ro))
         self.declare_parameter("camera_rate_hz", 30.0, ParameterDescriptor(
             description="[Hz] front camera frame rate", floating_point_range=[float_range(1.0, 120.0)], **ro))
+        # Declared by type, so that unset (and `start_when_subscribed:=[]`) means start at once.
+        wait_for = self.declare_parameter("start_when_subscribed", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, description="'TOPIC:N' entries: time stays at 0 and "
+            "nothing is published until each of this node's publishers on TOPIC has N matched "
+            "subscriptions (a recorder or a test harness then sees the flight from its first message), "
+            "at most start_wait_timeout_s of wall time. Empty or unset: start at once", **ro))
+        self.declare_parameter("start_wait_timeout_s", 30.0, ParameterDescriptor(
+            description="[s] wall time start_when_subscribed waits at most; then the sim starts "
+                        "anyway, with a warning naming what was missing",
+            floating_point_range=[float_range(0.0, 3600.0)], **ro))
         sim = declare_from_schema(self, SimParams, "sim.", read_ros_yaml(config_dir() / "sim.yaml", NAME).get("sim", {}), ["sim"])
         sensors = declare_from_schema(self, SensorParams, "sensors.", read_ros_yaml(
             config_dir() / "estimators.yaml", NAME).get("sensors", {}), ["sensors"])
@@ -199,8 +215,48 @@ class SimPlant(Node):
         self.create_subscription(Empty, "/ardrone/land", self._on_land, COMMAND_QOS)
         self.create_subscription(Empty, "/ardrone/takeoff",
                                  lambda _m: self.get_logger().info("takeoff ignored: the scenario starts airborne"), COMMAND_QOS)
-        self._publish_step()  # t = 0
+        self._waiting_for = self._parse_wait_for(list(wait_for.value or []))
+        self._wait_until = time.monotonic() + float(g("start_wait_timeout_s"))
+        if not self._waiting_for:
+            self._publish_step()  # t = 0
+        else:
+            self.get_logger().info("waiting for subscribers before the start: " + self._missing_subscribers())
         self.create_timer(TICK_S, self._tick)  # the node's clock: wall time (never use_sim_time here)
+
+    # -- start -------------------------------------------------------------------------------
+    def _parse_wait_for(self, entries: list[str]) -> dict[str, tuple[object, int]]:
+        publishers = {p.topic_name: p for p in self.publishers if p.topic_name != "/rosout" and
+                      not p.topic_name.startswith("/parameter_events")}
+        out: dict[str, tuple[object, int]] = {}
+        for entry in entries:
+            topic, sep, n = entry.rpartition(":")
+            if not sep or not n.strip().isdigit():
+                raise ValueError(f"start_when_subscribed: {entry!r} is not 'TOPIC:N' (N a whole number)")
+            if topic not in publishers:
+                raise ValueError(f"start_when_subscribed: {topic!r} is not a topic sim_plant publishes "
+                                 f"({', '.join(sorted(publishers))})")
+            out[topic] = (publishers[topic], int(n))
+        return out
+
+    def _missing_subscribers(self) -> str:
+        return ", ".join(f"{t} {p.get_subscription_count()} of {n}" for t, (p, n) in self._waiting_for.items()
+                         if p.get_subscription_count() < n)
+
+    def _ready_to_start(self) -> bool:
+        """True once start_when_subscribed is met (or timed out); publishes t = 0 then."""
+        if not self._waiting_for:
+            return True
+        missing = self._missing_subscribers()
+        if missing and time.monotonic() < self._wait_until:
+            return False
+        if missing:
+            self.get_logger().warning(f"started without every subscriber after start_wait_timeout_s: {missing}")
+        else:
+            self.get_logger().info("every subscriber is there: the sim starts")
+        self._waiting_for = {}
+        self._last_wall = None  # no catch-up for the wait
+        self._publish_step()  # t = 0
+        return False
 
     # -- commands ----------------------------------------------------------------------------
     @property
@@ -308,7 +364,7 @@ class SimPlant(Node):
         return n
 
     def _tick(self) -> None:
-        if self.outcome is not None:
+        if self.outcome is not None or not self._ready_to_start():
             return
         for _ in range(self._steps_this_tick()):
             if self.holding:
