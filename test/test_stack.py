@@ -82,7 +82,7 @@ def test_bad_input_exits_2(tmp_path):
 
 
 @pytest.mark.slow
-def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(tmp_path):
+def test_paper_run_through_the_graph_lands_and_leaves_no_process(tmp_path):
     # the JSON goes into the --out directory that the run creates, as in make demo on a fresh clone
     out = tmp_path / "flight" / "run.json"
     proc = subprocess.run([*STACK, "--scenario", str(PAPER), "--params", str(_no_jit(tmp_path)),
@@ -90,10 +90,12 @@ def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(
                           capture_output=True, text=True, timeout=150)
     assert proc.returncode in (0, 1), proc.stderr
     m = json.loads(out.read_text())
-    # Through the graph the paper flight lands in most runs, not all (issue 4 is open: the
-    # touchdown is too hard); this checks the runner: an outcome, honest exit code, no orphans.
-    assert m["outcome"] in ("landed", "crashed"), (m.get("failure"), proc.stdout, proc.stderr)
-    assert proc.returncode == (0 if m["landed"] else 1)
+    # Landed, on target, never through the platform, within the bounds (issue 4's figures). The
+    # touchdown speed and attitude are not asserted: on paper.yaml's noise seed 16 of 16 flights
+    # were within 0.3 m/s and 4 deg, on other seeds 3 of 16 (README, known limitations).
+    assert m["outcome"] == "landed", (m.get("failure"), m.get("crash_reason"), proc.stdout, proc.stderr)
+    assert proc.returncode == 0
+    assert m["position_error_m"] <= 0.08 and m["min_clearance_m"] >= -0.005 and m["input_bound_max"] <= 1.0
     assert m["touchdown_time_s"] is not None and m["horizons"] and m["input_bound_max"] is not None
     assert m["estimator"]["quad_position_rms_m"] is not None
     pids = list(m["run"]["pids"].values())
@@ -124,6 +126,19 @@ def test_paper_run_through_the_graph_ends_with_an_outcome_and_leaves_no_process(
     assert r["quad"]["replayed_vs_truth_position_rms_m"] < 0.05
     assert r["platform"]["replayed_vs_truth_position_rms_m"] < 0.1
     assert r["commands"]["compared"] >= 0.6 * r["commands"]["recorded"] > 0
+
+
+@pytest.mark.slow
+def test_flat_moving_through_the_graph_lands_within_issue_4s_figures(tmp_path):
+    out = tmp_path / "run.json"
+    proc = subprocess.run([*STACK, "--scenario", str(CONFIG / "scenarios" / "flat_moving.yaml"), "--params",
+                           str(_no_jit(tmp_path)), "--json", str(out), "--timeout", "90", "--no-record",
+                           "--out", str(tmp_path / "flight")],
+                          capture_output=True, text=True, timeout=150)
+    m = json.loads(out.read_text())
+    assert m["outcome"] == "landed" and proc.returncode == 0, (m.get("failure"), proc.stdout, proc.stderr)
+    assert m["position_error_m"] <= 0.08 and m["velocity_error_mps"] <= 0.3 and m["attitude_error_deg"] <= 4.0
+    assert m["min_clearance_m"] >= -0.005 and m["input_bound_max"] <= 1.0
 
 
 @pytest.mark.slow
