@@ -15,7 +15,9 @@ started by hand). DDS traffic stays private: a ROS_DOMAIN_ID derived from the pi
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a temporary ROS_LOG_DIR.
 
 The runner (this process, a small rclpy node) starts sim_plant last, once the controller's
-~/start service is up, waits for both estimates, calls /nmpc_controller/start until accepted,
+~/start service is up and every node's subscriptions are discovered, with
+``start_when_subscribed`` set to them and its own (so the plant's first message reaches every
+node and the bag), waits for both estimates, calls /nmpc_controller/start until accepted,
 records ground truth, estimates, commands, horizons, status and solve times, and waits for
 /sim/outcome. Every child is started in its own process group and stopped at the end, on
 failure and on Ctrl-C (SIGINT, then SIGTERM, then SIGKILL).
@@ -404,8 +406,8 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             f"{t}:{n}" for t, n in waiting["counts"].items()]}}}))
         procs.start(PLANT, plant_params)
         info["pids"] = {n: p.pid for n, p in procs.procs.items()}
-        # Not the ground truth too: the runner's own discovery of sim_plant took up to 4 s
-        # (sim time running), and the scenario means the flight to start at once.
+        # Not for the ground truth: it is the first thing sim_plant sends to the runner's matched
+        # subscriptions, and the scenario means the flight to start at once.
         try:
             spin_until(lambda: bool(rec.est_q) and bool(rec.est_m), "both estimates",
                        min(deadline, time.monotonic() + 30.0))

@@ -243,7 +243,8 @@ class SimPlant(Node):
                          if p.get_subscription_count() < n)
 
     def _ready_to_start(self) -> bool:
-        """True once start_when_subscribed is met (or timed out); publishes t = 0 then."""
+        """Whether the plant runs: False while start_when_subscribed waits, and on the tick that
+        ends the wait, which publishes t = 0 and nothing more."""
         if not self._waiting_for:
             return True
         missing = self._missing_subscribers()
