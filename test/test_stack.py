@@ -1,5 +1,6 @@
 """uav-landing-stack: the generated parameter file, a whole run through the node graph, clean stops."""
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -79,6 +80,9 @@ def test_bad_input_exits_2(tmp_path):
     bad.write_text("nmpc_controller:\n  ros__parameters:\n    mpc:\n      horizon:\n        K_max: -3\n")
     assert main(["--scenario", str(PAPER), "--params", str(bad), "--write-params", str(tmp_path / "x.yaml")]) == 2
     assert main(["--scenario", str(PAPER), "--record-topics", "/no/such/topic", "--out", str(tmp_path / "r")]) == 2
+    assert main(["--scenario", str(PAPER), "--seed", "-1", "--out", str(tmp_path / "s")]) == 2
+    assert main(["--scenario", str(PAPER), "--seed", "3", "--write-params", str(tmp_path / "y.yaml")]) == 2
+    assert not (tmp_path / "y.yaml").exists()
 
 
 @pytest.mark.slow
@@ -131,10 +135,13 @@ def test_paper_run_through_the_graph_lands_and_leaves_no_process(tmp_path):
 @pytest.mark.slow
 def test_flat_moving_through_the_graph_lands_within_issue_4s_figures(tmp_path):
     out = tmp_path / "run.json"
-    proc = subprocess.run([*STACK, "--scenario", str(CONFIG / "scenarios" / "flat_moving.yaml"), "--params",
-                           str(_no_jit(tmp_path)), "--json", str(out), "--timeout", "90", "--no-record",
-                           "--out", str(tmp_path / "flight")],
+    scenario = CONFIG / "scenarios" / "flat_moving.yaml"
+    proc = subprocess.run([*STACK, "--scenario", str(scenario), "--params", str(_no_jit(tmp_path)), "--seed", "7",
+                           "--json", str(out), "--timeout", "90", "--no-record", "--out", str(tmp_path / "flight")],
                           capture_output=True, text=True, timeout=150)
+    # --seed: the scenario flown, with that seed and nothing else changed, is kept beside the report
+    flown = load_scenario(tmp_path / "flight" / "flat_moving.yaml")
+    assert flown.seed == 7 and flown == dataclasses.replace(load_scenario(scenario), seed=7)
     m = json.loads(out.read_text())
     assert m["outcome"] == "landed" and proc.returncode == 0, (m.get("failure"), proc.stdout, proc.stderr)
     assert m["position_error_m"] <= 0.08 and m["velocity_error_mps"] <= 0.3 and m["attitude_error_deg"] <= 4.0

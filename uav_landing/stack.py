@@ -1,7 +1,7 @@
 """``uav-landing-stack``: the whole node graph against sim_plant, without ``launch``.
 
     uav-landing-stack --scenario FILE [--params FILE ...] [--json OUT] [--write-params FILE]
-                      [--timeout S]
+                      [--seed N] [--timeout S]
 
 Every node runs as its own process, started by the executable ``ros2 run`` would start
 (``<prefix>/lib/uav_landing/<exe>``) with ``--ros-args --params-file <generated YAML>`` and
@@ -79,6 +79,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--params", nargs="+", action="extend", type=Path, metavar="FILE",
                    help="extra ROS 2 parameter files, merged over ardrone_pioneer.yaml + estimators.yaml")
     p.add_argument("--json", type=Path, metavar="OUT", help="write the metrics as JSON")
+    p.add_argument("--seed", type=int, metavar="N",
+                   help="fly the scenario with this seed of its random disturbances instead of its own "
+                        "(a copy of the scenario file goes to the flight's directory)")
     p.add_argument("--write-params", type=Path, metavar="FILE",
                    help="write the generated parameter file and exit without running")
     p.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF, metavar="F",
@@ -99,6 +102,18 @@ def _parser() -> argparse.ArgumentParser:
                    help="wall-clock limit of the whole run (default 1200 s: the first run compiles the "
                         "solvers, 90 s to 3.5 min on 2 cores)")
     return p
+
+
+def _reseeded(path: Path, seed: int) -> str:
+    """The scenario file's text with ``seed`` set (load_scenario checks it like any other value)."""
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError:
+        doc = None
+    if not isinstance(doc, dict):
+        return path.read_text()  # load_scenario says what is wrong with it
+    doc["seed"] = seed
+    return f"# {path.name} with seed {seed} (uav-landing-stack --seed)\n" + yaml.safe_dump(doc, sort_keys=False)
 
 
 def _error(message: str) -> int:
@@ -498,14 +513,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error("--timeout must be positive")
     if not 0.0 < args.real_time_factor <= 10.0:
         return _error("--real-time-factor must be in (0, 10]")
-    try:
-        scenario = load_scenario(args.scenario)
-        doc = build_params(args.scenario, scenario, args.params or [], args.real_time_factor,
-                           not args.free_run)
-    except (ScenarioError, ParameterError) as exc:
-        return _error(str(exc))
+    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
+        return _error(f"--seed {args.seed}: a scenario's seed is in 0 .. {2**32 - 1}")
+    if args.seed is not None and args.write_params:
+        return _error("--seed with --write-params: set the seed in a copy of the scenario file instead")
     with tempfile.TemporaryDirectory(prefix="uav_landing_stack_") as tmp:
         work = Path(tmp)
+        scenario_path = args.scenario
+        try:
+            if args.seed is not None:
+                scenario_path = work / Path(args.scenario).name
+                scenario_path.write_text(_reseeded(Path(args.scenario), args.seed))
+            scenario = load_scenario(scenario_path)
+            doc = build_params(scenario_path, scenario, args.params or [], args.real_time_factor,
+                               not args.free_run)
+        except (ScenarioError, ParameterError) as exc:
+            return _error(str(exc))
+        except OSError as exc:
+            return _error(f"{args.scenario}: {exc}")
         params_file = work / "params.yaml"
         write_params(doc, params_file)
         try:  # the same validation the nodes do, before anything starts
@@ -532,6 +557,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             out.mkdir(parents=True, exist_ok=True)
             if bag is not None and bag.exists():
                 return _error(f"{bag} exists already: choose another --out")
+            if args.seed is not None:  # what was flown, beside its bag
+                (out / Path(args.scenario).name).write_text(scenario_path.read_text())
             metrics, info, log = run_stack(scenario, model_params, params_file, work, args.timeout, bag,
                                            topics, args.storage)
         except (FileNotFoundError, OSError) as exc:
