@@ -32,7 +32,7 @@ clean-venv:
 # The main job: the paper's landing (Section IV) through the whole ROS 2 node graph (rendered
 # camera, marker detector, both UKFs, NMPC, bridge, simulated plant), launch-free: its summary,
 # a rosbag2 bag of the flight and its report (figures like the paper's, summary.md) under
-# runs/demo/. The first run compiles the NMPC (90 s to 3.5 min on two cores).
+# runs/demo/. The first run compiles the NMPC (90 s to 5.5 min on two cores).
 demo: $(STAMP)
 	@rm -rf runs/demo/bag runs/demo/report
 	@# The report is written whatever the outcome; the exit code still says whether it landed.

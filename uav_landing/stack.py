@@ -100,7 +100,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage (default mcap)")
     p.add_argument("--timeout", type=float, default=1200.0, metavar="S",
                    help="wall-clock limit of the whole run (default 1200 s: the first run compiles the "
-                        "solvers, 90 s to 3.5 min on 2 cores)")
+                        "solvers, 90 s to 5.5 min on 2 cores)")
     return p
 
 
