@@ -143,6 +143,7 @@ def test_flat_moving_through_the_graph_lands_within_issue_4s_figures(tmp_path):
     flown = load_scenario(tmp_path / "flight" / "flat_moving.yaml")
     assert flown.seed == 7 and flown == dataclasses.replace(load_scenario(scenario), seed=7)
     m = json.loads(out.read_text())
+    assert m["run"]["seed"] == 7
     assert m["outcome"] == "landed" and proc.returncode == 0, (m.get("failure"), proc.stdout, proc.stderr)
     assert m["position_error_m"] <= 0.08 and m["velocity_error_mps"] <= 0.3 and m["attitude_error_deg"] <= 4.0
     assert m["min_clearance_m"] >= -0.005 and m["input_bound_max"] <= 1.0

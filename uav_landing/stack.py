@@ -364,7 +364,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
 
     procs = Processes(env, work, params_file)
     failure: str | None = None
-    info: dict[str, Any] = {"domain_id": int(domain), "log_dir": str(work)}
+    info: dict[str, Any] = {"domain_id": int(domain), "log_dir": str(work), "seed": int(scenario.seed)}
     t0, cpu0 = time.monotonic(), time.process_time()
     deadline = t0 + timeout
     context = rclpy.Context()
@@ -384,6 +384,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
         writer = BagWriter(bag, storage)
         writer.set_custom_data("params_yaml", Path(params_file).read_text())
         writer.set_custom_data("scenario", scenario.name)
+        writer.set_custom_data("seed", str(scenario.seed))
         topics = dict(topics or recorded_topics())
 
         def feed(topic: str, msgtype: str, data: bytes) -> None:
