@@ -292,6 +292,8 @@ def plant_subscribers(node, names: Sequence[str]) -> dict[str, int] | None:
     started on messages the bag does not hold, so their replays started the filter elsewhere
     (one CI run's replay ended 1.05 m from the flight's estimate).
     """
+    from rclpy.node import NodeNameNonExistentError
+
     counts = dict.fromkeys(PLANT_TOPICS, 0)
     for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(), node.get_namespace()):
         if topic in counts:
@@ -299,7 +301,7 @@ def plant_subscribers(node, names: Sequence[str]) -> dict[str, int] | None:
     for name in names:
         try:
             subs = node.get_subscriber_names_and_types_by_node(name, "/")
-        except Exception:  # NodeNameNonExistentError: not discovered yet
+        except NodeNameNonExistentError:  # not discovered yet
             return None
         if not subs:
             return None
