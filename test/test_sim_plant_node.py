@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image, Imu
 from std_msgs.msg import Empty, String
 
+from uav_landing.bag.topics import GRAPH_TOPICS, SIM_PLANT_TOPICS
 from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
 from uav_landing.nodes.sim_plant import SimPlant
 
@@ -324,6 +325,15 @@ def test_start_waits_for_the_subscribers_asked_for_then_publishes_from_t_0(make_
     assert rig.spin_until(lambda: len(rig.got["clock"]) > 5 and late)
     assert t_of(rig.got["clock"][0]) == 0.0  # reliable: the very first one
     assert t_of(late[0]) <= 0.02 and t_of(rig.got["imu"][0]) <= 0.02  # best effort may drop one
+
+
+def test_publishes_exactly_the_topics_the_stack_waits_for(make_rig):
+    # uav-landing-stack counts the graph's subscribers on SIM_PLANT_TOPICS to start the plant; a
+    # topic the plant publishes but the table lacks would start without its readers.
+    rig = make_rig()
+    published = {(p.topic_name, f"{p.msg_type.__module__.split('.')[0]}/msg/{p.msg_type.__name__}")
+                 for p in rig.sim.publishers if p.topic_name != "/rosout" and not p.topic_name.startswith("/parameter_events")}
+    assert published == {(t, GRAPH_TOPICS[t]) for t in SIM_PLANT_TOPICS}
 
 
 def test_start_runs_anyway_after_the_timeout_and_refuses_a_bad_entry(make_rig):

@@ -277,13 +277,8 @@ def recorded_topics(images: bool = False) -> dict[str, str]:
     return {t: m for t, m in GRAPH_TOPICS.items() if images or t != "/ardrone/front/image_raw"}
 
 
-PLANT_TOPICS = ("/clock", "/ardrone/imu", "/ardrone/altitude", "/ardrone/velocity", "/ardrone/front/image_raw",
-                "/ardrone/front/camera_info", "/pioneer/odom", "/sim/quad_state", "/sim/platform_state", "/sim/outcome")
-"""What sim_plant publishes: its start waits for their subscribers (sim_plant start_when_subscribed)."""
-
-
 def plant_subscribers(node, names: Sequence[str]) -> dict[str, int] | None:
-    """Subscriptions on :data:`PLANT_TOPICS` in the graph as ``node`` sees it: the nodes ``names``
+    """Subscriptions on sim_plant's topics (``bag.topics.SIM_PLANT_TOPICS``) in the graph as ``node`` sees it: the nodes ``names``
     and ``node``'s own. None until every node of ``names`` is discovered with its subscriptions.
 
     sim_plant starts only when its publishers have matched this many (start_when_subscribed).
@@ -294,7 +289,9 @@ def plant_subscribers(node, names: Sequence[str]) -> dict[str, int] | None:
     """
     from rclpy.node import NodeNameNonExistentError
 
-    counts = dict.fromkeys(PLANT_TOPICS, 0)
+    from uav_landing.bag.topics import SIM_PLANT_TOPICS
+
+    counts = dict.fromkeys(SIM_PLANT_TOPICS, 0)
     for topic, _ in node.get_subscriber_names_and_types_by_node(node.get_name(), node.get_namespace()):
         if topic in counts:
             counts[topic] += 1

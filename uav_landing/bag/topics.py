@@ -51,6 +51,12 @@ _TABLE: dict[str, tuple[str, str]] = {
 GRAPH_TOPICS: dict[str, str] = {topic: msgtype for topic, (msgtype, _) in _TABLE.items()}
 """What flight_recorder records by default: every topic of the graph, with its type."""
 
+SIM_PLANT_TOPICS: tuple[str, ...] = (
+    "/clock", "/ardrone/imu", "/ardrone/altitude", "/ardrone/velocity", "/ardrone/front/image_raw",
+    "/ardrone/front/camera_info", "/pioneer/odom", "/sim/quad_state", "/sim/platform_state", "/sim/outcome")
+"""What sim_plant publishes (test_sim_plant_node holds the node to it): uav-landing-stack starts the
+plant once these have their subscribers (sim_plant ``start_when_subscribed``)."""
+
 KNOWN_TOPICS: dict[str, str] = {**GRAPH_TOPICS, "/uav_landing/marker_debug": "sensor_msgs/msg/Image"}
 """Topics whose type is known without a publisher (the default set plus opt-in extras)."""
 
