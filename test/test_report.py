@@ -28,7 +28,8 @@ from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, rms_errors
 from uav_landing.geometry import euler_to_R
 from uav_landing.models import PlatformGeometry
 from uav_landing.nodes.common import quaternion_xyzw
-from uav_landing.report import (FIGURES, INPUTS, main, plot_inputs, report_data, write_report)
+from uav_landing.report import (CLEARANCE_WINDOW_S, FIGURES, INPUTS, clearance_errors, main, plot_inputs,
+                                 report_data, write_report)
 
 T0 = 2.0          # scenario start on the plant clock [s]
 FLIGHT = 0.96     # touchdown, scenario time [s]: 12 control periods of 0.08 s
@@ -197,6 +198,42 @@ def test_an_estimate_before_the_filters_first_altitude_does_not_set_the_odom_off
     # the unsettled estimates still count in the RMS: they are what the filter said
     assert 0.0 < m["estimator"]["quad_position_rms_m"] < 0.5
     assert rms_errors(log.est_q, log.truth_q, T0 + FLIGHT, ODOM, late)[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def _shift_quad_estimates(events, model_params, shift_of):
+    """The flight with each quad estimate after the scenario's first 0.3 s moved by shift_of(n, t)
+    (n: the true platform normal); the odom offset, taken at the start, does not absorb it."""
+    geometry = PlatformGeometry.from_params(model_params.platform)
+    x_m = np.concatenate([np.zeros(3), np.zeros(3), [0.0, 0.0, PSI], np.zeros(3)])
+    n = geometry.pose(x_m)[1][:, 2]
+    out = []
+    for topic, msg in events:
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 if hasattr(msg, "header") else None
+        if topic == "/uav_landing/quad_state" and t >= T0 + 0.3:
+            p = msg.pose.pose.position
+            p.x, p.y, p.z = (float(v) for v in np.array([p.x, p.y, p.z]) + shift_of(n, t))
+        out.append((topic, msg))
+    return out
+
+
+def test_clearance_errors_are_the_estimates_offset_along_the_platform_normal_at_each_late_tick(model_params):
+    geometry = PlatformGeometry.from_params(model_params.platform)
+    x_m = np.concatenate([np.zeros(3), np.zeros(3), [0.0, 0.0, PSI], np.zeros(3)])
+    R_p = geometry.pose(x_m)[1]
+    for d in (0.007, -0.012):
+        log = fed(_shift_quad_estimates(flight(model_params), model_params, lambda n, t: d * n))
+        errors = clearance_errors(report_data(log, model_params, flight_metrics(log, model_params, "synthetic")))
+        # a tick every 0.08 s over the window, the touchdown tick included
+        assert [round(t, 2) for t, _ in errors] == [round(-CLEARANCE_WINDOW_S + 0.04 + 0.08 * k, 2) for k in range(8)]
+        assert np.allclose([e for _, e in errors], d, atol=1e-6)
+    # along the platform's surface the clearance does not change; exact estimates: no error
+    along = lambda n, t: 0.05 * R_p[:, 0] + 0.03 * R_p[:, 1]  # noqa: E731
+    log = fed(_shift_quad_estimates(flight(model_params), model_params, along))
+    assert np.allclose([e for _, e in clearance_errors(report_data(log, model_params, flight_metrics(
+        log, model_params, "synthetic")))], 0.0, atol=1e-6)
+    # no touchdown, no figure
+    crashed = fed(flight(model_params, outcome={"kind": "timeout", "time": FLIGHT, "reason": "", "start_time_s": T0}))
+    assert clearance_errors(report_data(crashed, model_params, flight_metrics(crashed, model_params, "x"))) == []
 
 
 def test_summary_md_has_the_metrics_table_the_stack_summary_and_links_to_every_figure(tmp_path, landed,

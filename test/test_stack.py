@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+import yaml
 from rclpy.node import Node
 
 from conftest import CONFIG
@@ -130,6 +131,23 @@ def test_paper_run_through_the_graph_lands_and_leaves_no_process(tmp_path):
     assert r["quad"]["replayed_vs_truth_position_rms_m"] < 0.05
     assert r["platform"]["replayed_vs_truth_position_rms_m"] < 0.1
     assert r["commands"]["compared"] >= 0.6 * r["commands"]["recorded"] > 0
+    # the clearance the touchdown hinges on: a tick every 0.08 s of the last 0.6 s, and the
+    # replayed filters' figure within the spread of replays of recorded flights (0.25 cm)
+    c = r["clearance"]
+    assert c["recorded"]["ticks"] >= 6 and c["replayed"]["ticks"] >= 6
+    assert c["recorded"]["rms_m"] < 0.03 and abs(c["replayed"]["rms_m"] - c["recorded"]["rms_m"]) < 0.005
+    # --params reaches the replayed nodes: the estimators told the platform sits 10 cm higher on
+    # the robot put the robot lower, where the marker poses place the platform as before
+    moved = tmp_path / "platform_up.yaml"
+    offset = load_scenario(CONFIG / "scenarios" / "paper.yaml").platform.offset_m
+    moved.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"model": {"platform": {
+        "offset_m": [float(offset[0]), float(offset[1]), float(offset[2]) + 0.1]}}}}}))
+    assert replay_main([str(tmp_path / "flight" / "bag"), "--no-controller", "--params", str(moved),
+                        "--json", str(tmp_path / "moved.json")]) == 0
+    moved_r = json.loads((tmp_path / "moved.json").read_text())
+    assert moved_r["replay"]["params_files"] == [str(moved)]
+    assert moved_r["platform"]["replayed_vs_recorded_position_rms_m"] > 0.05
+    assert moved_r["quad"]["replayed_vs_recorded_position_rms_m"] < 0.02
 
 
 @pytest.mark.slow

@@ -496,6 +496,25 @@ def _deep_merge(dst: dict[str, Any], src: Mapping[str, Any]) -> None:
             dst[k] = copy.deepcopy(v)
 
 
+def merge_parameter_files(doc: dict[str, Any], paths: Iterable[str | Path]) -> dict[str, Any]:
+    """Merge ROS 2 parameter files into ``doc`` (a parameter document, section -> ros__parameters),
+    section by section and key by key, later files winning, as repeated ``--params-file`` do.
+    Raises ParameterError naming the file for one that cannot be read or is not a parameter file."""
+    for path in paths:
+        path = Path(path)
+        try:
+            part = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ParameterError(f"cannot read parameter file {path}: {exc}") from exc
+        if not isinstance(part, Mapping):
+            raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...' at the top level")
+        for section, body in part.items():
+            if not isinstance(body, Mapping) or "ros__parameters" not in body:
+                raise ParameterError(f"{path}: section '{section}' has no 'ros__parameters'")
+            _deep_merge(doc.setdefault(section, {"ros__parameters": {}}), {"ros__parameters": body["ros__parameters"] or {}})
+    return doc
+
+
 def load_group(cls: type, paths: str | Path | Iterable[str | Path], group: str,
                node: str | None = None) -> Any:
     """Build schema ``cls`` from the dotted ``group`` (e.g. ``model``) of ROS 2 parameter files."""

@@ -1,6 +1,6 @@
 """``uav-landing-replay``: re-run the estimators and the controller on a recorded flight.
 
-    uav-landing-replay BAG [--json OUT] [--no-controller]
+    uav-landing-replay BAG [--params FILE ...] [--json OUT] [--no-controller]
 
 The real nodes (quad_estimator, platform_estimator, nmpc_controller), built in this process with
 the parameter file the flight's nodes were started with (the bag's ``custom_data``
@@ -10,13 +10,20 @@ topics in recorded order: ``/clock``, ``/ardrone/imu``, ``altitude``, ``velocity
 before the next one goes out, so the replay does not depend on CPU speed. The controller's
 ``~/start`` is called at the recorded start of the manoeuvre (the first APPROACH status),
 without the controller's own settling check (the operator's decision is in the bag).
+``--params`` files are merged over that file, section by section and key by key (later files
+win), so that a recorded flight can be re-estimated with other settings; they are validated as
+the nodes validate them, and a bad value is a one-line error naming it.
 
 Open loop: the recorded commands are what flew. The report compares
 
 - each replayed estimate with the recorded ground truth (``/sim/*_state``, when the bag has it),
   as uav-landing-stack's ``estimators`` figures, and with the estimate recorded in flight
   (the same nodes on the same inputs: they should agree within noise);
-- each re-computed command with the recorded one of the same tick, and the horizons.
+- each re-computed command with the recorded one of the same tick, and the horizons;
+- with ground truth and a touchdown, the clearance (the drone's distance from the platform plane
+  along its normal) each estimate gives at the control ticks of the last
+  :data:`~uav_landing.report.CLEARANCE_WINDOW_S` before touchdown, against the truth: the
+  figure the touchdown hinges on (:func:`uav_landing.report.clearance_errors`).
 
 DDS traffic stays private (its own domain id, localhost only). Exit code 0 when the replay ran,
 2 on a bad bag or bad input (one line, no traceback).
@@ -25,6 +32,7 @@ DDS traffic stays private (its own domain id, localhost only). Exit code 0 when 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -35,8 +43,11 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import yaml
 
-from uav_landing.flight_log import FLYING, FlightLog, odom_offset, rms_errors
+from uav_landing.flight_log import FLYING, FlightLog, flight_metrics, odom_offset, rms_errors
+from uav_landing.params import (ModelParams, ParameterError, PlatformEstimatorParams, QuadEstimatorParams,
+                                load_group, load_model_params, load_mpc_params, merge_parameter_files)
 
 PROG = "uav-landing-replay"
 INPUTS = ("/clock", "/ardrone/imu", "/ardrone/altitude", "/ardrone/velocity", "/uav_landing/command_applied",
@@ -62,9 +73,28 @@ def _commands(log: FlightLog) -> dict[float, np.ndarray]:
     return {round(c[0], 6): np.array(c[2:6]) for c in log.commands if c[1] in FLYING}
 
 
-def compare(recorded: FlightLog, replayed: FlightLog) -> dict[str, Any]:
+def _clearance(log: FlightLog, model_params: ModelParams, flown: ModelParams) -> dict[str, Any]:
+    """Clearance error figures of ``log``'s estimates (read with ``model_params``) against its
+    truth (the platform placed with the flight's own parameters, ``flown``)."""
+    from uav_landing.report import clearance_errors, report_data
+
+    data = report_data(log, model_params, flight_metrics(log, model_params, ""))
+    truth_p = None
+    if flown is not model_params:
+        truth_p = report_data(log, flown, flight_metrics(log, flown, "")).series["truth_p"]
+    e = np.array([err for _, err in clearance_errors(data, truth_p=truth_p)])
+    if not len(e):
+        return {"ticks": 0, "rms_m": None, "mean_m": None, "max_abs_m": None}
+    return {"ticks": int(len(e)), "rms_m": float(np.sqrt(np.mean(e ** 2))), "mean_m": float(np.mean(e)),
+            "max_abs_m": float(np.max(np.abs(e)))}
+
+
+def compare(recorded: FlightLog, replayed: FlightLog, model_params: ModelParams | None = None,
+            flown: ModelParams | None = None) -> dict[str, Any]:
     """The replay's figures: estimator errors against the truth and against the recorded
-    estimates, re-computed against recorded commands (same tick stamps), and horizons."""
+    estimates, re-computed against recorded commands (same tick stamps), horizons, and (given the
+    replay's model parameters, and the flight's where they differ) the clearance errors of both
+    estimates before touchdown."""
     o = recorded.outcome or {}
     t0 = float(o.get("start_time_s") or 0.0)
     t_end = t0 + float(o["time"]) if o.get("time") is not None else None
@@ -96,6 +126,15 @@ def compare(recorded: FlightLog, replayed: FlightLog) -> dict[str, Any]:
     else:
         out["commands"] = {"compared": 0, "recorded": len(rec), "replayed": len(new)}
     out["horizons"] = {"recorded": list(recorded.horizons), "replayed": list(replayed.horizons)}
+    if model_params is not None:
+        from uav_landing.report import CLEARANCE_WINDOW_S
+
+        # the replayed estimates with the flight's truth, commands and outcome
+        again = copy.copy(recorded)
+        again.est_q, again.est_m = replayed.est_q, replayed.est_m
+        flown = flown or model_params
+        out["clearance"] = {"window_s": CLEARANCE_WINDOW_S, "replayed": _clearance(again, model_params, flown),
+                            "recorded": _clearance(recorded, flown, flown)}
     return out
 
 
@@ -105,7 +144,50 @@ def _private_dds() -> None:
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
 
 
-def replay(bag: Path, controller: bool = True, reader: Any = None) -> tuple[FlightLog, FlightLog, dict]:
+def replay_params(params_yaml: str, extra: Sequence[Path] = ()) -> str:
+    """The parameter file of the replay: the flight's own (``params_yaml``) with ``extra`` files
+    merged over it, validated as the nodes would (ReplayError naming the file or the value).
+    Without ``extra`` the flight's file as it is: what its nodes flew with (an older bag's keys
+    that the schemas no longer know are ignored by the nodes, as they were in flight)."""
+    if not extra:
+        return params_yaml
+    try:
+        doc = yaml.safe_load(params_yaml)
+    except yaml.YAMLError as exc:
+        raise ReplayError(f"the bag's params_yaml is not YAML: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise ReplayError("the bag's params_yaml is not a ROS 2 parameter file")
+    try:
+        merge_parameter_files(doc, extra)
+    except ParameterError as exc:
+        raise ReplayError(str(exc)) from exc
+    text = yaml.safe_dump(doc, sort_keys=False)
+    with tempfile.TemporaryDirectory(prefix="uav_landing_replay_") as tmp:
+        path = Path(tmp) / "params.yaml"
+        path.write_text(text)
+        try:  # what the three nodes read through the schemas, before any node exists
+            load_model_params(path)
+            load_mpc_params(path)
+            load_group(QuadEstimatorParams, path, "ukf", "quad_estimator")
+            load_group(PlatformEstimatorParams, path, "ukf", "platform_estimator")
+        except ParameterError as exc:
+            what = f"the replay's parameter file (the flight's, with --params {', '.join(map(str, extra))})"
+            raise ReplayError(str(exc).replace(str(path), what)) from exc
+    return text
+
+
+def _model_params(params_text: str) -> ModelParams:
+    with tempfile.TemporaryDirectory(prefix="uav_landing_replay_") as tmp:
+        path = Path(tmp) / "params.yaml"
+        path.write_text(params_text)
+        try:
+            return load_model_params(path)
+        except ParameterError as exc:
+            raise ReplayError(str(exc)) from exc
+
+
+def replay(bag: Path, controller: bool = True, reader: Any = None,
+           extra_params: Sequence[Path] = ()) -> tuple[FlightLog, FlightLog, dict]:
     """Feed the bag's inputs to the nodes; (recorded log, replayed log, info)."""
     if reader is None:
         from uav_landing.bag import reader
@@ -114,6 +196,7 @@ def replay(bag: Path, controller: bool = True, reader: Any = None) -> tuple[Flig
     if not params_yaml:
         raise ReplayError(f"{bag}: no 'params_yaml' in the bag's custom_data (not recorded by uav-landing-stack "
                           "or flight_recorder with parameters)")
+    params_yaml = replay_params(params_yaml, extra_params)
     present = {t for t, n in info.get("topics", {}).items() if (n.get("count") if isinstance(n, dict) else n)}
     needed = {"/ardrone/imu", "/clock"}
     missing = sorted(needed - present)
@@ -131,6 +214,7 @@ def replay(bag: Path, controller: bool = True, reader: Any = None) -> tuple[Flig
 
     _private_dds()
     import rclpy
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from std_srvs.srv import Trigger
@@ -152,17 +236,24 @@ def replay(bag: Path, controller: bool = True, reader: Any = None) -> tuple[Flig
         nodes: list[Any] = []
         try:
             sim = [Parameter("use_sim_time", value=True)]
-            quad = QuadEstimatorNode(context=context, parameter_overrides=sim)
-            plat = PlatformEstimatorNode(context=context, parameter_overrides=sim)
-            nodes += [quad, plat]
-            ctrl = None
-            if controller:
-                # started where the flight started: the operator's decision is in the bag, and a
-                # replayed UKF 2 that began at a later marker pose may not look settled yet
-                ctrl = NmpcControllerNode(context=context, parameter_overrides=[
-                    *sim, Parameter("mpc.solver.jit", value=False),
-                    Parameter("start_max_input_std", value=[1e3, 1e3])])
-                nodes.append(ctrl)
+            building = "quad_estimator"
+            try:  # the nodes' own checks of what the schemas above do not cover (ranges, types)
+                quad = QuadEstimatorNode(context=context, parameter_overrides=sim)
+                nodes.append(quad)
+                building = "platform_estimator"
+                plat = PlatformEstimatorNode(context=context, parameter_overrides=sim)
+                nodes.append(plat)
+                ctrl = None
+                if controller:
+                    building = "nmpc_controller"
+                    # started where the flight started: the operator's decision is in the bag, and a
+                    # replayed UKF 2 that began at a later marker pose may not look settled yet
+                    ctrl = NmpcControllerNode(context=context, parameter_overrides=[
+                        *sim, Parameter("mpc.solver.jit", value=False),
+                        Parameter("start_max_input_std", value=[1e3, 1e3])])
+                    nodes.append(ctrl)
+            except (ParameterError, ParameterException, ValueError) as exc:
+                raise ReplayError(f"{building}: {exc}") from exc
             player = rclpy.create_node("uav_landing_replay", context=context)
             nodes.append(player)
             for n in nodes:
@@ -224,7 +315,8 @@ def replay(bag: Path, controller: bool = True, reader: Any = None) -> tuple[Flig
                 n.destroy_node()
             rclpy.try_shutdown(context=context)
     return recorded, replayed, {"inputs": len(inputs), "lost_in_handover": dropped,
-                                "controller_started": bool(controller and started), "wall_s": time.monotonic() - t_wall}
+                                "controller_started": bool(controller and started), "wall_s": time.monotonic() - t_wall,
+                                "params_files": [str(p) for p in extra_params]}
 
 
 def _fmt(v: Any, unit: str, scale: float = 1.0, digits: int = 3) -> str:
@@ -249,12 +341,22 @@ def text(result: dict[str, Any]) -> str:
 
     h = result["horizons"]
     lines.append(f"K_opt     recorded {_run_lengths(h['recorded'])}; replayed {_run_lengths(h['replayed'])}")
+    c = result.get("clearance")
+    if c and c["replayed"]["ticks"]:
+        r, f = c["replayed"], c["recorded"]
+        lines.append(f"clearance estimate minus truth at the {r['ticks']} ticks of the last {c['window_s']:g} s: "
+                     f"RMS {_fmt(r['rms_m'], 'cm', 100, 2)}, mean {_fmt(r['mean_m'], 'cm', 100, 2)} "
+                     f"(in flight {_fmt(f['rms_m'], 'cm', 100, 2)}, {_fmt(f['mean_m'], 'cm', 100, 2)})")
+    elif c is not None:
+        lines.append("clearance no figure (the bag has no touchdown, or no ground truth)")
     return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None, reader: Any = None) -> int:
     ap = argparse.ArgumentParser(prog=PROG, description="Re-run the estimators and the controller on a bag.")
     ap.add_argument("bag", type=Path, help="rosbag2 directory recorded by uav-landing-stack or flight_recorder")
+    ap.add_argument("--params", type=Path, nargs="+", metavar="FILE", default=[],
+                    help="ROS 2 parameter files merged over the flight's own (later files win)")
     ap.add_argument("--json", type=Path, metavar="OUT", help="write the figures as JSON")
     ap.add_argument("--no-controller", action="store_true", help="replay the estimators only")
     try:
@@ -264,11 +366,18 @@ def main(argv: Sequence[str] | None = None, reader: Any = None) -> int:
     try:
         if reader is None:
             from uav_landing.bag import reader
-        recorded, replayed, info = replay(args.bag, not args.no_controller, reader)
+        recorded, replayed, info = replay(args.bag, not args.no_controller, reader, args.params)
+        flight_yaml = reader.bag_info(args.bag)["custom_data"]["params_yaml"]
     except (ReplayError, getattr(reader, "BagError", ReplayError)) as exc:
         print(f"{PROG}: error: " + " ".join(str(exc).split()), file=sys.stderr)
         return 2
-    result = {**compare(recorded, replayed), "replay": info}
+    try:  # the platform's geometry, for the clearance figures
+        model_params = _model_params(replay_params(flight_yaml, args.params))
+        flown = _model_params(flight_yaml) if args.params else model_params
+    except ReplayError as exc:  # an older bag's parameters: the replay stands, without that figure
+        print(f"{PROG}: no clearance figures: " + " ".join(str(exc).split()), file=sys.stderr)
+        model_params = flown = None
+    result = {**compare(recorded, replayed, model_params, flown), "replay": info}
     print(text(result))
     print(f"replayed {info['inputs']} messages in {info['wall_s']:.1f} s"
           + (f", {info['lost_in_handover']} not taken" if info["lost_in_handover"] else ""))

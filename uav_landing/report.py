@@ -283,6 +283,51 @@ def report_data(log: FlightLog, model_params: ModelParams, metrics: dict[str, An
                       cones=cones, missing=missing)
 
 
+CLEARANCE_WINDOW_S = 0.6
+"""The last stretch before touchdown whose clearance estimate decides the landing (README, *Known
+limitations*: 5 mm off along the normal there already costs 0.1 m/s at contact)."""
+
+
+def _at(series: Series, t: float) -> int | None:
+    """The last sample at or before t (what a controller ticking at t had), None if none."""
+    i = int(np.searchsorted(series.t, t + 1e-9, side="right")) - 1
+    return i if i >= 0 else None
+
+
+def _interp_position(series: Series, t: float) -> np.ndarray:
+    return np.array([np.interp(t, series.t, series.P[:, k]) for k in range(3)])
+
+
+def clearance_errors(data: ReportData, window_s: float = CLEARANCE_WINDOW_S,
+                     truth_p: Series | None = None) -> list[tuple[float, float]]:
+    """(tick time before touchdown [s], estimated minus true clearance [m]) at each control tick
+    of the last ``window_s`` before touchdown: the distance of the drone's centre from the
+    platform plane along its normal, from the newest quad and platform estimates at the tick,
+    against the truth at those estimates' own stamps (an estimate's age is not its error).
+    ``truth_p`` replaces ``data``'s true platform where that was computed with another platform
+    geometry than the flight's (a replay with other model parameters). Empty without a
+    touchdown, estimates or ground truth."""
+    S, td = dict(data.series), data.touchdown_s
+    if truth_p is not None:
+        S["truth_p"] = truth_p
+    if td is None or not all(len(S[k]) for k in ("est_q", "est_p", "truth_q", "truth_p")):
+        return []
+    out = []
+    for t in data.command_t:
+        if not td - window_s - 1e-9 <= t <= td + 1e-9:
+            continue
+        iq, ip, jp = _at(S["est_q"], t), _at(S["est_p"], t), _at(S["truth_p"], t)
+        if iq is None or ip is None or jp is None:
+            continue
+        tq, tp = float(S["est_q"].t[iq]), float(S["est_p"].t[ip])
+        n_est, n_true = S["est_p"].R[ip][:, 2], S["truth_p"].R[jp][:, 2]
+        d_est = float(n_est @ (S["est_q"].P[iq] - S["est_p"].P[ip]))
+        d_true = float(n_true @ (_interp_position(S["truth_q"], tq) - _interp_position(S["truth_p"], tp)))
+        if math.isfinite(d_est) and math.isfinite(d_true):
+            out.append((float(t - td), d_est - d_true))
+    return out
+
+
 # -- the figures -----------------------------------------------------------------------------
 def _figure(rows: int, cols: int, size: tuple[float, float], **kw):
     # A bare Figure (Agg through savefig), not pyplot: no global backend switch, no figure

@@ -35,7 +35,6 @@ Exit code 0 when the drone landed, 1 otherwise (crash, timeout, a node failed), 
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import os
@@ -51,7 +50,8 @@ import numpy as np
 import yaml
 
 from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, summary
-from uav_landing.params import ParameterError, config_dir, load_model_params, load_mpc_params
+from uav_landing.params import (ParameterError, config_dir, load_model_params, load_mpc_params,
+                                merge_parameter_files)
 
 PROG = "uav-landing-stack"
 NODES = ("driver_bridge", "marker_detector", "quad_estimator", "platform_estimator", "nmpc_controller")
@@ -122,15 +122,6 @@ def _error(message: str) -> int:
 
 
 # -- parameters ------------------------------------------------------------------------------
-def _deep_merge(dst: dict, src: dict) -> dict:
-    for k, v in src.items():
-        if isinstance(v, dict) and isinstance(dst.get(k), dict):
-            _deep_merge(dst[k], v)
-        else:
-            dst[k] = copy.deepcopy(v)
-    return dst
-
-
 def _plain(value: Any) -> Any:
     """Dataclass values as ROS-parameter YAML wants them: lists, floats stay floats."""
     if dataclasses.is_dataclass(value):
@@ -157,18 +148,7 @@ def _platform_dict(platform: Any) -> dict[str, Any]:
 def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
                  real_time_factor: float = DEFAULT_RTF, lockstep: bool = True) -> dict[str, Any]:
     """The merged ROS 2 parameter document every node of the stack is started with."""
-    doc: dict[str, Any] = {}
-    for path in [config_dir() / "ardrone_pioneer.yaml", config_dir() / "estimators.yaml", *extra]:
-        try:
-            part = yaml.safe_load(Path(path).read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ParameterError(f"cannot read parameter file {path}: {exc}") from exc
-        if not isinstance(part, dict):
-            raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...' at the top level")
-        for section, body in part.items():
-            if not isinstance(body, dict) or "ros__parameters" not in body:
-                raise ParameterError(f"{path}: section '{section}' has no 'ros__parameters'")
-            _deep_merge(doc.setdefault(section, {"ros__parameters": {}}), {"ros__parameters": body["ros__parameters"] or {}})
+    doc = merge_parameter_files({}, [config_dir() / "ardrone_pioneer.yaml", config_dir() / "estimators.yaml", *extra])
     common = doc.setdefault("/**", {"ros__parameters": {}})["ros__parameters"]
     common.setdefault("model", {})["platform"] = _platform_dict(scenario.platform)
     # The altimeter's ground: odom's yaw is the IMU's, which the sim takes from its world frame.
