@@ -226,6 +226,10 @@ def test_clearance_errors_are_the_estimates_offset_along_the_platform_normal_at_
         # a tick every 0.08 s over the window, the touchdown tick included
         assert [round(t, 2) for t, _ in errors] == [round(-CLEARANCE_WINDOW_S + 0.04 + 0.08 * k, 2) for k in range(8)]
         assert np.allclose([e for _, e in errors], d, atol=1e-6)
+        m = flight_metrics(log, model_params, "synthetic")["estimator"]
+        assert m["clearance_ticks"] == 8 and m["clearance_rms_m"] == pytest.approx(abs(d), abs=1e-6)
+        assert m["clearance_mean_m"] == pytest.approx(d, abs=1e-6)
+        assert f"RMS {100 * abs(d):.2f} cm, mean {100 * d:+.2f} cm" in summary(flight_metrics(log, model_params, "x"))
     # along the platform's surface the clearance does not change; exact estimates: no error
     along = lambda n, t: 0.05 * R_p[:, 0] + 0.03 * R_p[:, 1]  # noqa: E731
     log = fed(_shift_quad_estimates(flight(model_params), model_params, along))

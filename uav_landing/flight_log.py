@@ -235,6 +235,14 @@ def flight_metrics(log: FlightLog, model_params: Any, scenario_name: str,
     m["estimator"] = {"quad_position_rms_m": qp, "quad_attitude_rms_deg": qa, "platform_position_rms_m": mp,
                       "odom_offset_m": None if offset is None else [float(v) for v in offset],
                       "quad_samples": len(log.est_q), "platform_samples": len(log.est_m)}
+    # The clearance error before touchdown: what decides how hard it lands (README, "Known limitations").
+    from uav_landing.report import CLEARANCE_WINDOW_S, clearance_errors, report_data
+
+    e = np.array([err for _, err in clearance_errors(report_data(log, model_params, m))])
+    m["estimator"].update({
+        "clearance_window_s": CLEARANCE_WINDOW_S, "clearance_ticks": int(len(e)),
+        "clearance_rms_m": float(np.sqrt(np.mean(e ** 2))) if len(e) else None,
+        "clearance_mean_m": float(np.mean(e)) if len(e) else None})
     return m
 
 
@@ -248,6 +256,10 @@ def summary(m: dict[str, Any]) -> str:
     text += (f"\nestimators    quad position RMS {f(e['quad_position_rms_m'], '.3f', ' m')} (over the flight, odom "
              f"aligned at its start), attitude RMS {f(e['quad_attitude_rms_deg'], '.2f', ' deg')}; platform position RMS "
              f"{f(e['platform_position_rms_m'], '.3f', ' m')}")
+    if e.get("clearance_ticks"):
+        text += (f"\n              clearance estimate minus truth at the {e['clearance_ticks']} ticks of the last "
+                 f"{e['clearance_window_s']:g} s: RMS {100 * e['clearance_rms_m']:.2f} cm, "
+                 f"mean {100 * e['clearance_mean_m']:+.2f} cm")
     if m.get("failure"):
         text += f"\nfailure       {m['failure']}"
     return text
