@@ -461,6 +461,20 @@ def _build_records(cls: type, items: Any, name: str, errors: list[str]) -> tuple
     return tuple(build(cls, item, prefix=f"{name}[{i}].", errors=errors) for i, item in enumerate(items))
 
 
+def _read_parameter_file(path: Path) -> Mapping[str, Any]:
+    """A ROS 2 parameter file's sections; ParameterError naming the file if it is not one."""
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(f"cannot read parameter file {path}: {exc}") from exc
+    if not isinstance(doc, Mapping):
+        raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...' at the top level")
+    for section, body in doc.items():
+        if not isinstance(body, Mapping) or "ros__parameters" not in body:
+            raise ParameterError(f"{path}: section '{section}' has no 'ros__parameters'")
+    return doc
+
+
 def read_ros_yaml(paths: str | Path | Iterable[str | Path], node: str | None = None) -> dict[str, Any]:
     """Merge the ``ros__parameters`` of ROS 2 parameter files, as ``--params-file`` would.
 
@@ -471,16 +485,7 @@ def read_ros_yaml(paths: str | Path | Iterable[str | Path], node: str | None = N
         paths = [paths]
     merged: dict[str, Any] = {}
     for path in paths:
-        path = Path(path)
-        try:
-            doc = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ParameterError(f"cannot read parameter file {path}: {exc}") from exc
-        if not isinstance(doc, Mapping):
-            raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...' at the top level")
-        for section, body in doc.items():
-            if not isinstance(body, Mapping) or "ros__parameters" not in body:
-                raise ParameterError(f"{path}: section '{section}' has no 'ros__parameters'")
+        doc = _read_parameter_file(Path(path))
         wanted = ["/**"] + ([node, "/" + node.lstrip("/")] if node else [])
         for section in wanted:
             if section in doc:
@@ -501,16 +506,7 @@ def merge_parameter_files(doc: dict[str, Any], paths: Iterable[str | Path]) -> d
     section by section and key by key, later files winning, as repeated ``--params-file`` do.
     Raises ParameterError naming the file for one that cannot be read or is not a parameter file."""
     for path in paths:
-        path = Path(path)
-        try:
-            part = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
-            raise ParameterError(f"cannot read parameter file {path}: {exc}") from exc
-        if not isinstance(part, Mapping):
-            raise ParameterError(f"{path}: expected 'node_name: ros__parameters: ...' at the top level")
-        for section, body in part.items():
-            if not isinstance(body, Mapping) or "ros__parameters" not in body:
-                raise ParameterError(f"{path}: section '{section}' has no 'ros__parameters'")
+        for section, body in _read_parameter_file(Path(path)).items():
             _deep_merge(doc.setdefault(section, {"ros__parameters": {}}), {"ros__parameters": body["ros__parameters"] or {}})
     return doc
 
