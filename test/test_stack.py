@@ -75,8 +75,16 @@ def test_write_params_is_a_ros_parameter_file_with_the_scenario_platform(tmp_pat
         rclpy.shutdown(context=context)
 
 
-def test_bad_input_exits_2(tmp_path):
+def test_bad_input_exits_2(tmp_path, capsys):
     assert main(["--scenario", str(tmp_path / "missing.yaml")]) == 2
+    # an estimator's value out of its range: refused before any node starts, naming node and key
+    ukf = tmp_path / "ukf.yaml"
+    ukf.write_text("platform_estimator:\n  ros__parameters:\n    ukf:\n      altitude_std_m: -1.0\n")
+    capsys.readouterr()
+    assert main(["--scenario", str(PAPER), "--params", str(ukf), "--no-record", "--out", str(tmp_path / "u")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("uav-landing-stack: error: platform_estimator:") and "'ukf.altitude_std_m': -1.0" in err
+    assert str(ukf) in err and not (tmp_path / "u").exists()
     bad = tmp_path / "bad.yaml"
     bad.write_text("nmpc_controller:\n  ros__parameters:\n    mpc:\n      horizon:\n        K_max: -3\n")
     assert main(["--scenario", str(PAPER), "--params", str(bad), "--write-params", str(tmp_path / "x.yaml")]) == 2

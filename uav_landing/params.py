@@ -541,6 +541,23 @@ def load_sim_params(paths: str | Path | Iterable[str | Path], node: str = "sim_p
     return load_group(SimParams, paths, "sim", node)
 
 
+def check_node_parameters(path: str | Path) -> None:
+    """Validate a stack parameter file as the nodes will, before any starts: the groups that come
+    from it whole (the model; the controller's mpc; both UKFs; the bridge; the simulated sensors).
+    Raises ParameterError naming every bad or unknown key. (sim_plant's ``sim`` group defaults to
+    config/sim.yaml in the node, so a file need not carry it.)"""
+    from uav_landing.drivers.params import BridgeParams
+
+    for node, cls, group in ((None, ModelParams, "model"), ("nmpc_controller", MpcParams, "mpc"),
+                             ("quad_estimator", QuadEstimatorParams, "ukf"),
+                             ("platform_estimator", PlatformEstimatorParams, "ukf"),
+                             ("driver_bridge", BridgeParams, "bridge"), ("sim_plant", SensorParams, "sensors")):
+        try:
+            load_group(cls, path, group, node)
+        except ParameterError as exc:
+            raise ParameterError(f"{node or 'every node (/**)'}: {exc}") from exc
+
+
 def config_dir() -> Path:
     """The package's config directory: the source tree's, else the installed share/ one."""
     here = Path(__file__).resolve().parent.parent / "config"

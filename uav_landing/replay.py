@@ -46,8 +46,8 @@ import numpy as np
 import yaml
 
 from uav_landing.flight_log import FLYING, FlightLog, flight_metrics, odom_offset, rms_errors
-from uav_landing.params import (ModelParams, ParameterError, PlatformEstimatorParams, QuadEstimatorParams,
-                                load_group, load_model_params, load_mpc_params, merge_parameter_files)
+from uav_landing.params import (ModelParams, ParameterError, check_node_parameters, load_model_params,
+                                merge_parameter_files)
 
 PROG = "uav-landing-replay"
 INPUTS = ("/clock", "/ardrone/imu", "/ardrone/altitude", "/ardrone/velocity", "/uav_landing/command_applied",
@@ -165,11 +165,8 @@ def replay_params(params_yaml: str, extra: Sequence[Path] = ()) -> str:
     with tempfile.TemporaryDirectory(prefix="uav_landing_replay_") as tmp:
         path = Path(tmp) / "params.yaml"
         path.write_text(text)
-        try:  # what the three nodes read through the schemas, before any node exists
-            load_model_params(path)
-            load_mpc_params(path)
-            load_group(QuadEstimatorParams, path, "ukf", "quad_estimator")
-            load_group(PlatformEstimatorParams, path, "ukf", "platform_estimator")
+        try:  # what the nodes read through the schemas, before any node exists
+            check_node_parameters(path)
         except ParameterError as exc:
             what = f"the replay's parameter file (the flight's, with --params {', '.join(map(str, extra))})"
             raise ReplayError(str(exc).replace(str(path), what)) from exc

@@ -50,7 +50,7 @@ import numpy as np
 import yaml
 
 from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, summary
-from uav_landing.params import (ParameterError, config_dir, load_model_params, load_mpc_params,
+from uav_landing.params import (ParameterError, check_node_parameters, config_dir, load_model_params,
                                 merge_parameter_files)
 
 PROG = "uav-landing-stack"
@@ -515,9 +515,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_params(doc, params_file)
         try:  # the same validation the nodes do, before anything starts
             model_params = load_model_params(params_file)
-            load_mpc_params(params_file)
+            check_node_parameters(params_file)
         except ParameterError as exc:
-            return _error(str(exc))
+            merged = ", ".join(["config/ardrone_pioneer.yaml", "config/estimators.yaml", *map(str, args.params or [])])
+            return _error(str(exc).replace(str(params_file), f"the nodes' parameters (merged from {merged})"))
         if args.write_params:
             write_params(doc, args.write_params)
             print(f"wrote {args.write_params}")
