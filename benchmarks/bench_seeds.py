@@ -27,10 +27,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from uav_landing.flight_log import meets_graph_acceptance as within
 from uav_landing.params import config_dir
 
-GRAPH_LIMITS = {"position_error_m": 0.08, "velocity_error_mps": 0.3, "attitude_error_deg": 4.0}
-"""Issue 4's figures for a flight through the graph (with min_clearance_m >= -0.005 and input_bound_max <= 1)."""
 STACK = Path(sys.executable).with_name("uav-landing-stack")
 
 
@@ -47,17 +46,6 @@ def seed_list(items: list[str]) -> list[int]:
             raise ValueError(f"--seeds: {item!r} is not a range of seeds >= 0")
         out += range(a, b + 1)
     return out
-
-
-def within(m: dict[str, Any]) -> bool:
-    """Whether a flight's metrics meet every figure of issue 4's acceptance through the graph."""
-    def le(key: str, limit: float) -> bool:
-        v = m.get(key)
-        return v is not None and v <= limit
-
-    return (m.get("outcome") == "landed" and all(le(k, v) for k, v in GRAPH_LIMITS.items())
-            and m.get("min_clearance_m") is not None and m["min_clearance_m"] >= -0.005
-            and le("input_bound_max", 1.0 + 1e-9))
 
 
 def _f(v: Any, fmt: str, scale: float = 1.0) -> str:

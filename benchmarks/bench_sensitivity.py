@@ -10,8 +10,9 @@ further from the plane than it is) or a normal-velocity bias (+: believed approa
 Through the node graph the UKFs' clearance is off by 0.5-2 cm in the last periods (README, "Known
 limitations"); this puts a number on what each centimetre costs. 'gap at cut' is the
 true distance of the hull from the plane when the motors stopped ('contact' if the hull had met
-the plane first); 'graph ok' checks the graph's acceptance figures (position <= 8 cm, velocity
-<= 0.3 m/s, attitude <= 4 deg).
+the plane first); 'graph ok' checks the graph's acceptance figures (landed, position <= 8 cm,
+velocity <= 0.3 m/s, attitude <= 4 deg, clearance >= -5 mm, inputs within their bounds:
+``uav_landing.flight_log.meets_graph_acceptance``).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uav_landing.flight_log import meets_graph_acceptance
 from uav_landing.models import PlatformGeometry
 from uav_landing.nmpc import NmpcController
 from uav_landing.params import config_dir, load_model_params, load_mpc_params, load_sim_params
@@ -30,7 +32,6 @@ from uav_landing.sim.closed_loop import FlightResult, run
 from uav_landing.sim.feedback import BiasedFeedback
 from uav_landing.sim.scenario import load_scenario
 
-GRAPH_LIMITS = {"position_error_m": 0.08, "velocity_error_mps": 0.3, "attitude_error_deg": 4.0}
 
 
 def gap_at_cut_mm(result: FlightResult) -> float | None:
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     figures = (f"{m['touchdown_time_s']:5.2f} {m['position_error_m'] * 100:4.1f}cm "
                                f"{m['velocity_error_mps']:5.2f} {m['attitude_error_deg']:4.1f}°")
-                    ok = m["landed"] and all(m[k] <= lim for k, lim in GRAPH_LIMITS.items())
+                    ok = meets_graph_acceptance(m)
                 print(f"{scenario.name:12s} {b_c * 100:+7.1f}cm {b_v:+6.2f}m/s  {m['outcome']:8s} {figures}  "
                       f"{'contact' if gap is None else f'{gap:5.1f} mm':>10s}  {'yes' if ok else 'no'}", flush=True)
         finally:

@@ -24,7 +24,8 @@ from std_msgs.msg import Int32, String
 
 from conftest import CONFIG
 
-from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, rms_errors, summary
+from uav_landing.flight_log import (GRAPH_ACCEPTANCE, TOPICS, FlightLog, flight_metrics, meets_graph_acceptance,
+                                    rms_errors, summary)
 from uav_landing.geometry import euler_to_R
 from uav_landing.models import PlatformGeometry
 from uav_landing.nodes.common import quaternion_xyzw
@@ -238,6 +239,18 @@ def test_clearance_errors_are_the_estimates_offset_along_the_platform_normal_at_
     # no touchdown, no figure
     crashed = fed(flight(model_params, outcome={"kind": "timeout", "time": FLIGHT, "reason": "", "start_time_s": T0}))
     assert clearance_errors(report_data(crashed, model_params, flight_metrics(crashed, model_params, "x"))) == []
+
+
+def test_graph_acceptance_is_issue_4s_figures_each_one_deciding(model_params):
+    outcome = {"kind": "landed", "time": FLIGHT, "reason": "", "start_time_s": T0, "min_clearance_m": -0.004,
+               "position_error_m": 0.07, "velocity_error_mps": 0.29, "attitude_error_deg": 3.9}
+    ok = flight_metrics(fed(flight(model_params, outcome=outcome)), model_params, "x")
+    assert meets_graph_acceptance(ok)  # the synthetic commands stay within u_B
+    assert GRAPH_ACCEPTANCE == {"position_error_m": 0.08, "velocity_error_mps": 0.3, "attitude_error_deg": 4.0}
+    for key, bad in (("position_error_m", 0.081), ("velocity_error_mps", 0.31), ("attitude_error_deg", 4.1),
+                     ("min_clearance_m", -0.0051), ("input_bound_max", 1.01), ("outcome", "crashed"),
+                     ("velocity_error_mps", None)):
+        assert not meets_graph_acceptance({**ok, key: bad}), key
 
 
 def test_summary_md_has_the_metrics_table_the_stack_summary_and_links_to_every_figure(tmp_path, landed,

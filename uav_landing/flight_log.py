@@ -125,6 +125,24 @@ class FlightLog:
             self.outcome = {"kind": "invalid", "time": None, "reason": m.data}
 
 
+GRAPH_ACCEPTANCE = {"position_error_m": 0.08, "velocity_error_mps": 0.3, "attitude_error_deg": 4.0}
+"""Issue 4's largest touchdown errors through the node graph (with ``min_clearance_m`` >= -5 mm
+and ``input_bound_max`` <= 1: :func:`meets_graph_acceptance`)."""
+
+
+def meets_graph_acceptance(m: dict[str, Any]) -> bool:
+    """Whether a flight's metrics (:func:`flight_metrics`, or uav-landing-sim's) meet every figure
+    of issue 4's acceptance: landed, within :data:`GRAPH_ACCEPTANCE`, ``min_clearance_m`` >= -5 mm
+    and ``input_bound_max`` <= 1."""
+    def at_most(key: str, limit: float) -> bool:
+        v = m.get(key)
+        return v is not None and v <= limit
+
+    return (m.get("outcome") == "landed" and all(at_most(k, v) for k, v in GRAPH_ACCEPTANCE.items())
+            and m.get("min_clearance_m") is not None and m["min_clearance_m"] >= -0.005
+            and at_most("input_bound_max", 1.0 + 1e-9))
+
+
 ALIGN_MAX_HEIGHT_STD_M = 0.5
 """An estimate is aligned with the truth only once its height std is at most this (the default of
 platform_estimator's ``max_quad_height_std_m``: a filter that has fused a range says about
@@ -236,13 +254,11 @@ def flight_metrics(log: FlightLog, model_params: Any, scenario_name: str,
                       "odom_offset_m": None if offset is None else [float(v) for v in offset],
                       "quad_samples": len(log.est_q), "platform_samples": len(log.est_m)}
     # The clearance error before touchdown: what decides how hard it lands (README, "Known limitations").
-    from uav_landing.report import CLEARANCE_WINDOW_S, clearance_errors, report_data
+    from uav_landing.report import CLEARANCE_WINDOW_S, clearance_errors, clearance_summary, report_data
 
-    e = np.array([err for _, err in clearance_errors(report_data(log, model_params, m))])
-    m["estimator"].update({
-        "clearance_window_s": CLEARANCE_WINDOW_S, "clearance_ticks": int(len(e)),
-        "clearance_rms_m": float(np.sqrt(np.mean(e ** 2))) if len(e) else None,
-        "clearance_mean_m": float(np.mean(e)) if len(e) else None})
+    c = clearance_summary(clearance_errors(report_data(log, model_params, m)))
+    m["estimator"].update({"clearance_window_s": CLEARANCE_WINDOW_S, "clearance_ticks": c["ticks"],
+                           "clearance_rms_m": c["rms_m"], "clearance_mean_m": c["mean_m"]})
     return m
 
 

@@ -76,17 +76,13 @@ def _commands(log: FlightLog) -> dict[float, np.ndarray]:
 def _clearance(log: FlightLog, model_params: ModelParams, flown: ModelParams) -> dict[str, Any]:
     """Clearance error figures of ``log``'s estimates (read with ``model_params``) against its
     truth (the platform placed with the flight's own parameters, ``flown``)."""
-    from uav_landing.report import clearance_errors, report_data
+    from uav_landing.report import clearance_errors, clearance_summary, report_data
 
     data = report_data(log, model_params, flight_metrics(log, model_params, ""))
     truth_p = None
     if flown is not model_params:
         truth_p = report_data(log, flown, flight_metrics(log, flown, "")).series["truth_p"]
-    e = np.array([err for _, err in clearance_errors(data, truth_p=truth_p)])
-    if not len(e):
-        return {"ticks": 0, "rms_m": None, "mean_m": None, "max_abs_m": None}
-    return {"ticks": int(len(e)), "rms_m": float(np.sqrt(np.mean(e ** 2))), "mean_m": float(np.mean(e)),
-            "max_abs_m": float(np.max(np.abs(e)))}
+    return clearance_summary(clearance_errors(data, truth_p=truth_p))
 
 
 def compare(recorded: FlightLog, replayed: FlightLog, model_params: ModelParams | None = None,

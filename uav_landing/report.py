@@ -328,6 +328,15 @@ def clearance_errors(data: ReportData, window_s: float = CLEARANCE_WINDOW_S,
     return out
 
 
+def clearance_summary(errors: list[tuple[float, float]]) -> dict[str, Any]:
+    """ticks, rms_m, mean_m, max_abs_m of :func:`clearance_errors` (None each without a tick)."""
+    e = np.array([err for _, err in errors])
+    if not len(e):
+        return {"ticks": 0, "rms_m": None, "mean_m": None, "max_abs_m": None}
+    return {"ticks": int(len(e)), "rms_m": float(np.sqrt(np.mean(e ** 2))), "mean_m": float(np.mean(e)),
+            "max_abs_m": float(np.max(np.abs(e)))}
+
+
 # -- the figures -----------------------------------------------------------------------------
 def _figure(rows: int, cols: int, size: tuple[float, float], **kw):
     # A bare Figure (Agg through savefig), not pyplot: no global backend switch, no figure

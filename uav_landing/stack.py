@@ -258,8 +258,9 @@ def recorded_topics(images: bool = False) -> dict[str, str]:
 
 
 def plant_subscribers(node, names: Sequence[str]) -> dict[str, int] | None:
-    """Subscriptions on sim_plant's topics (``bag.topics.SIM_PLANT_TOPICS``) in the graph as ``node`` sees it: the nodes ``names``
-    and ``node``'s own. None until every node of ``names`` is discovered with its subscriptions.
+    """Subscriptions on sim_plant's topics (``bag.topics.SIM_PLANT_TOPICS``) in the graph as
+    ``node`` sees it: the nodes ``names`` and ``node``'s own. None until every node of ``names``
+    is discovered with its subscriptions.
 
     sim_plant starts only when its publishers have matched this many (start_when_subscribed).
     Else a subscriber discovered late, the runner's recorder above all (it took up to 4 s to
