@@ -512,13 +512,14 @@ def merge_parameter_files(doc: dict[str, Any], paths: Iterable[str | Path]) -> d
 
 
 def load_group(cls: type, paths: str | Path | Iterable[str | Path], group: str,
-               node: str | None = None) -> Any:
-    """Build schema ``cls`` from the dotted ``group`` (e.g. ``model``) of ROS 2 parameter files."""
+               node: str | None = None, source: str | None = None) -> Any:
+    """Build schema ``cls`` from the dotted ``group`` (e.g. ``model``) of ROS 2 parameter files;
+    errors name ``source`` (default: the files)."""
     paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
     values: Any = read_ros_yaml(paths, node)
     for key in group.split("."):
         values = values.get(key, {}) if isinstance(values, Mapping) else {}
-    return build(cls, values, prefix=group + ".", source=", ".join(str(p) for p in paths))
+    return build(cls, values, prefix=group + ".", source=source or ", ".join(str(p) for p in paths))
 
 
 def load_model_params(paths: str | Path | Iterable[str | Path], node: str | None = None) -> ModelParams:
@@ -541,11 +542,12 @@ def load_sim_params(paths: str | Path | Iterable[str | Path], node: str = "sim_p
     return load_group(SimParams, paths, "sim", node)
 
 
-def check_node_parameters(path: str | Path) -> None:
+def check_node_parameters(path: str | Path, source: str | None = None) -> None:
     """Validate a stack parameter file as the nodes will, before any starts: the groups that come
     from it whole (the model; the controller's mpc; both UKFs; the bridge; the simulated sensors).
-    Raises ParameterError naming every bad or unknown key. (sim_plant's ``sim`` group defaults to
-    config/sim.yaml in the node, so a file need not carry it.)"""
+    Raises ParameterError naming the node and every bad or unknown key, and ``source`` (default:
+    the file) as where they came from. (sim_plant's ``sim`` group defaults to config/sim.yaml in
+    the node, so a file need not carry it.)"""
     from uav_landing.drivers.params import BridgeParams
 
     for node, cls, group in ((None, ModelParams, "model"), ("nmpc_controller", MpcParams, "mpc"),
@@ -553,7 +555,7 @@ def check_node_parameters(path: str | Path) -> None:
                              ("platform_estimator", PlatformEstimatorParams, "ukf"),
                              ("driver_bridge", BridgeParams, "bridge"), ("sim_plant", SensorParams, "sensors")):
         try:
-            load_group(cls, path, group, node)
+            load_group(cls, path, group, node, source)
         except ParameterError as exc:
             raise ParameterError(f"{node or 'every node (/**)'}: {exc}") from exc
 

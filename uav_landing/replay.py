@@ -162,10 +162,10 @@ def replay_params(params_yaml: str, extra: Sequence[Path] = ()) -> str:
         path = Path(tmp) / "params.yaml"
         path.write_text(text)
         try:  # what the nodes read through the schemas, before any node exists
-            check_node_parameters(path)
+            check_node_parameters(path, "the replay's parameter file "
+                                        f"(the flight's, with --params {', '.join(map(str, extra))})")
         except ParameterError as exc:
-            what = f"the replay's parameter file (the flight's, with --params {', '.join(map(str, extra))})"
-            raise ReplayError(str(exc).replace(str(path), what)) from exc
+            raise ReplayError(str(exc)) from exc
     return text
 
 

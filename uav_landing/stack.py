@@ -54,6 +54,8 @@ from uav_landing.params import (ParameterError, check_node_parameters, config_di
                                 merge_parameter_files)
 
 PROG = "uav-landing-stack"
+BASE_PARAMS = ("ardrone_pioneer.yaml", "estimators.yaml")
+"""The config files every stack run starts from; --params files merge over them."""
 NODES = ("driver_bridge", "marker_detector", "quad_estimator", "platform_estimator", "nmpc_controller")
 PLANT = "sim_plant"
 DDS_PROFILE = config_dir() / "dds" / "fastdds_large_shm.xml"
@@ -148,7 +150,7 @@ def _platform_dict(platform: Any) -> dict[str, Any]:
 def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
                  real_time_factor: float = DEFAULT_RTF, lockstep: bool = True) -> dict[str, Any]:
     """The merged ROS 2 parameter document every node of the stack is started with."""
-    doc = merge_parameter_files({}, [config_dir() / "ardrone_pioneer.yaml", config_dir() / "estimators.yaml", *extra])
+    doc = merge_parameter_files({}, [config_dir() / name for name in BASE_PARAMS] + list(extra))
     common = doc.setdefault("/**", {"ros__parameters": {}})["ros__parameters"]
     common.setdefault("model", {})["platform"] = _platform_dict(scenario.platform)
     # The altimeter's ground: odom's yaw is the IMU's, which the sim takes from its world frame.
@@ -515,11 +517,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         params_file = work / "params.yaml"
         write_params(doc, params_file)
         try:  # the same validation the nodes do, before anything starts
+            merged = ", ".join([*(f"config/{name}" for name in BASE_PARAMS), *map(str, args.params or [])])
+            check_node_parameters(params_file, f"the nodes' parameters (merged from {merged})")
             model_params = load_model_params(params_file)
-            check_node_parameters(params_file)
         except ParameterError as exc:
-            merged = ", ".join(["config/ardrone_pioneer.yaml", "config/estimators.yaml", *map(str, args.params or [])])
-            return _error(str(exc).replace(str(params_file), f"the nodes' parameters (merged from {merged})"))
+            return _error(str(exc))
         if args.write_params:
             write_params(doc, args.write_params)
             print(f"wrote {args.write_params}")
