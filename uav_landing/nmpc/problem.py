@@ -47,6 +47,10 @@ NP_STAGE = 21
 # half side (m).
 NP_WEIGHTS = 12 + 4 + 8 + 4 + 1 + 3
 NP_HEAD = NX + NU + 2 + NP_WEIGHTS  # x_q0, u_q0, w_a, w_v, weights
+# Common subexpressions merged in each stage's Functions (the camera pose of the four marker
+# corners and J_V, the rotations shared by the dynamics and the clearance), which the NLPs built
+# from them inherit: K = 16's Hessian of the Lagrangian 165k -> 133k instructions.
+CSE = {"cse": True}
 # The marker-view price fades out over 0.2 m, but never to 0: a slack that costs nothing is
 # unbounded, and the interior point iterations then double (measured: 51 against 32 per period).
 VIEW_RAMP_M = 0.2
@@ -153,10 +157,10 @@ class CostTerms:
         W_L, Q_Lp, Q_Lv, Q_La, Q_Lr, Q_lam = (wv[16 + i] for i in range(6))
         eps_cone, u_B, huber = wv[23], wv[24:28], wv[28]
 
-        self.f_z = ca.Function("f_z", [x, u], [self.quad.step(x, u)], ["x", "u"], ["x_next"])
+        self.f_z = ca.Function("f_z", [x, u], [self.quad.step(x, u)], ["x", "u"], ["x_next"], CSE)
 
         lam = lambda_qp(x, P_p, R_p[:, 2], se, eps=mpc.solver.lambda_eps)
-        self.g_c = ca.Function("g_c", [x, p], [lam])
+        self.g_c = ca.Function("g_c", [x, p], [lam], CSE)
         self._rollouts: dict[Any, ca.Function] = {}
         # The superellipse (14) over the bounds in wv, as the paper writes it.
         self.g_b = ca.Function("g_b", [v, wv], [g_b([v[i] for i in range(NU)], [u_B[i] for i in range(NU)], self.mu)])
@@ -169,7 +173,7 @@ class CostTerms:
         P_pc = self.camera.point_in_camera(x, P_p)
         J_V = ca.dot(P_pc, P_pc) * self.camera.cone_quantity(P_pc, eps=eps_cone)
         self.stage_state = ca.Function("stage_state", [x, p, wv, w_a, w_v],
-                                       [w_a * ca.dot(x_A, Q_A * x_A) + w_v * J_V])
+                                       [w_a * ca.dot(x_A, Q_A * x_A) + w_v * J_V], CSE)
         self.stage_input = ca.Function("stage_input", [u, v, wv, w_a], [w_a * ca.dot(du, R_A * du)])
 
         # J_L (12) with the smooth alignment sum_i 2 (1 - cos gamma_i) and the clearance term
@@ -184,7 +188,7 @@ class CostTerms:
         J_pos = ca.if_else(huber > 0, 2.0 * h2 * (ca.sqrt(1.0 + e2 / (h2 + 1e-12)) - 1.0), e2)
         J_L = (W_L * K**2 + Q_Lp * J_pos + Q_Lv * ca.sumsqr(x[3:6] - V_t)
                + Q_La * align + Q_Lr * ca.sumsqr(rate_err) + Q_lam * lam**2)
-        self.terminal = ca.Function("terminal", [x, p, wv, K], [J_L])
+        self.terminal = ca.Function("terminal", [x, p, wv, K], [J_L], CSE)
 
         # The whole marker in the image: each corner margin pixels inside each edge, as
         # rows <= 0 that are linear in the corner's optical-frame coordinates (x, y, z), in metres.
@@ -196,7 +200,7 @@ class CostTerms:
             cx_, cy_, cz = c[0], c[1], c[2]
             rows += [-(cx_ + (cam.cx - margin) / cam.fx * cz), cx_ - (cam.width - margin - cam.cx) / cam.fx * cz,
                      -(cy_ + (cam.cy - margin) / cam.fy * cz), cy_ - (cam.height - margin - cam.cy) / cam.fy * cz]
-        self.marker_view = ca.Function("marker_view", [x, p, wv], [ca.vertcat(*rows)])
+        self.marker_view = ca.Function("marker_view", [x, p, wv], [ca.vertcat(*rows)], CSE)
 
     def weights_for(self, K: int, d_init: float) -> tuple[float, float]:
         """w_a (10b) and w_v for horizon K at the current distance d_init."""
@@ -226,6 +230,18 @@ class CostTerms:
         is fixed by u_q(0)) up to blind_landing_s before the plan's end."""
         blind = self.mpc.constraints.blind_landing_s
         return [k for k in range(2, K + 1) if (K - k) * self.model.dt >= blind - 1e-9]
+
+    def view_slack_function(self, n: int) -> ca.Function:
+        """(x_q at n steps (NX, n), their stage parameters (NP_STAGE, n), wv) -> the smallest
+        marker-view slack of each step, max(0, max of its rows): the initial guess, one call."""
+        key = ("view_slack", n)
+        if key not in self._rollouts:
+            X, P = ca.SX.sym("X", NX, n), ca.SX.sym("P", NP_STAGE, n)
+            wv = ca.SX.sym("wv", NP_WEIGHTS)
+            s = [ca.fmax(0.0, ca.mmax(self.marker_view(X[:, i], P[:, i], wv))) for i in range(n)]
+            self._rollouts[key] = ca.Function("view_slack", [X, P, wv], [ca.vertcat(*s)],
+                                              ["X", "P", "wv"], ["s"])
+        return self._rollouts[key]
 
     def g_c_map(self, X: np.ndarray, pred: PlatformPrediction, ks: Any) -> np.ndarray:
         """g_c(x_q(k)) for the rows of X at the steps ks (one CasADi call)."""
@@ -367,6 +383,7 @@ class InnerSolver:
         self._index()
         # built here, not in the first period of a flight
         self._rollout = BufferedCall(terms.rollout_clearance_function(K))
+        self._view_slack = BufferedCall(terms.view_slack_function(len(self.view_steps))) if self.view_steps else None
         self._nlp, self._equality, self._jit = nlp, equality, jit
         self.compiled_now = False
         if build:
@@ -461,9 +478,13 @@ class InnerSolver:
         S = np.zeros(K + 1)
         S[2:] = np.maximum(0.0, lam)
         S_view = np.zeros(K + 1)
-        if self.view_steps:
-            for k in self.view_steps:
-                S_view[k] = max(0.0, float(np.max(np.asarray(terms.marker_view(X[k], pred.stage_params(k), wv)))))
+        if self._view_slack is not None:
+            vs, steps = self._view_slack, self.view_steps
+            vs.inputs["X"][:] = X[steps].ravel()
+            vs.inputs["P"][:] = pred.table[steps].ravel()
+            vs.inputs["wv"][:] = wv
+            vs()
+            S_view[steps] = vs.outputs["s"]
         return _Solve(self.pack(Z, V_guess, S, S_view), p, max_iter or self.settings.max_iter, X, U[:K])
 
     def run(self, job: "_Solve") -> "_Solve":
