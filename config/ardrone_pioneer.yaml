@@ -85,10 +85,15 @@ nmpc_controller:
   ros__parameters:
     mpc:
       horizon:
-        # The paper's K_max = 10 (0.8 s at dt = 0.08 s); start the search at K_max, since the
-        # manoeuvre starts far from the platform, and look one step either side (r = 1).
-        K_max: 10
-        K_init: 10
+        # 1.28 s at dt = 0.08 s, where the paper has K_max = 10 (0.8 s): the nose-up landing swing
+        # (nose down to the 20 deg bound, then the underdamped overshoot to ~30 deg nose-up) takes
+        # about 1.1 s, and a plan that cannot see its end dashes nose-down, low, and pitches the
+        # marker out of the image a second before touchdown. With 16 every plan of paper.yaml
+        # ends at the touchdown from the first period on; 12-15 land at 3.0-3.2 deg, 16, 17 and
+        # 20 at 2.7-2.9 (uav-landing-sim; config/paper_horizon.yaml flies the paper's 10).
+        # Start the search at K_max and look one step either side (r = 1).
+        K_max: 16
+        K_init: 16
         search_radius: 1
         # Time from a period's start to its command acting on the drone. 0 for sim_plant in
         # lockstep (it flies each tick's command from the tick on); through free-running nodes a
@@ -106,11 +111,11 @@ nmpc_controller:
         R_A: [0.16, 0.64, 0.64, 0.032]
         delta: 0.17
         d_aref: 0.5
-        # J_V keeps the marker in view far out; it cannot near touchdown (the marker ends up
-        # under the drone). Higher W_V slows the flat approaches and loses the marker for longer
-        # (flat_static 0.9-1.3 s at 5, 1.1-1.2 s at 20-100) and raises paper.yaml's contact speed
-        # (0.15 m/s at 5, 0.3-0.4 m/s at 20-100); W_V >= 200 raised contact speeds in a prototype.
-        W_V: 5.0
+        # J_V pulls the marker towards the image centre; the marker-view constraint below keeps
+        # it inside. Without that constraint (K_max 10) higher W_V slowed the flat approaches,
+        # lost the marker for longer and raised paper.yaml's contact speed (0.15 m/s at 5,
+        # 0.3-0.4 m/s at 20-100); W_V >= 200 raised contact speeds in a prototype.
+        W_V: 2.0
         d_vref: 0.26
         eps_cone: 0.05
         # Tiny against Q_L_position: a larger W_L shortens K before the braking is done.
@@ -121,14 +126,15 @@ nmpc_controller:
         # Alignment and velocity go up together: alignment alone (20 -> 50 -> 200 with velocity
         # 5) cut the attitude error but raised the contact speed to 0.3-0.7 m/s; with velocity
         # 41 it lands at 0.1-0.2 m/s and <= 3 deg on paper.yaml and the flat scenarios.
-        Q_L_velocity: 41.0
-        Q_L_alignment: 63.0
+        # (41 and 63 with the paper's horizon and no marker constraint, config/paper_horizon.yaml.)
+        Q_L_velocity: 20.0
+        Q_L_alignment: 75.0
         Q_L_rate: 0.9
         # Without it the plan ends hovering 2-3 cm above the plane (each cm costs ~0.4 m/s at
         # contact once the motors stop).
-        Q_lambda: 10000.0
+        Q_lambda: 20000.0
         slack_penalty: 1000.0
-        # Used only when constraints.blind_landing_s asks for the marker to stay in view.
+        # The marker-view constraint's exact (L1) penalty, see constraints.blind_landing_s.
         marker_view_penalty: 200.0
       constraints:
         # The box (3) is exact and cheaper for solvers that take bounds natively; the
@@ -141,14 +147,15 @@ nmpc_controller:
         # the plan closes the last gap at about approach_speed.
         approach_speed_mps: 0.25
         clearance_margin_m: 0.15
-        # The plan may lose the marker in its last blind_landing_s only. At K_max dt (0.8 s)
-        # or more nothing is asked: the default, which lands softest (the marker leaves the image
-        # about 1.05 s before touchdown on paper.yaml). config/marker_in_view.yaml asks 0.4 s
-        # and keeps it until 0.5 s before touchdown, at some cost in touchdown speed and
-        # attitude (README, "Keeping the marker in view").
-        blind_landing_s: 0.8
+        # Every marker corner marker_margin_px inside the image at each step of a plan but its
+        # last blind_landing_s (a soft constraint, see weights.marker_view_penalty): the marker
+        # then leaves the image during the flare, 0.49 s before touchdown on paper.yaml, where
+        # the UKF's platform estimate starts to coast. At K_max dt or more nothing is asked.
+        blind_landing_s: 0.4
         marker_margin_px: 5.0
-        marker_view_until_m: 0.0
+        # Near the platform the marker ends up under the drone anyway; fading the constraint
+        # out from 1.0 to 0.8 m lets the flat landings approach as they would without it.
+        marker_view_until_m: 0.8
       solver:
         backend: fatrop
         max_iter: 30
@@ -160,7 +167,7 @@ nmpc_controller:
         cold_max_iter: 500
         max_failures: 3
         lambda_eps: 0.001
-        # Compile the solvers to C once (90 s to 3.5 min for K = 2..10 on two cores, cached under
+        # Compile the solvers to C once (5.5 min for K = 2..16 on two cores, cached under
         # ~/.cache/uav_landing, keyed by the formulation): 2-3x faster periods.
         jit: true
         # The period's candidates (K_mean - 1 .. K_mean + 1) solved on two threads at once: the

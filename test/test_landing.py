@@ -41,7 +41,7 @@ def test_every_shipped_scenario_lands_within_the_bounds(flights, name):
 
 
 @pytest.mark.slow
-def test_paper_scenario_meets_the_papers_figures(flights):
+def test_paper_scenario_meets_the_papers_figures(flights, mpc_params):
     """Section IV: a landing within 2.5 s, on target, slow, aligned, the marker kept until the end."""
     m = flights["paper"]
     assert m["landed"]
@@ -51,28 +51,27 @@ def test_paper_scenario_meets_the_papers_figures(flights):
     assert m["attitude_error_deg"] <= 3.0
     assert m["min_clearance_m"] >= -0.005
     assert m["input_bound_max"] <= 1.0 + 1e-9
-    # The paper lost the marker "only in the final steps"; this tuning loses it 1.05 s before
-    # touchdown (nose-down acceleration puts it above the image). A regression bound on the
-    # measured figure, not the 0.6 s the paper suggests: see the issue note.
-    assert m["marker_lost_before_touchdown_s"] <= 1.2
-    # K_opt (paper Fig. 9): K_max while far, then down by one per period to touchdown
+    # The paper lost the marker "only in the final steps": here during the flare
+    assert m["marker_lost_before_touchdown_s"] <= 0.6
+    # K_opt (paper Fig. 9): K_max or one below while far, then down by one per period to touchdown
     K = np.array(m["horizons"])
-    assert K[0] == 10 and np.all(K[:3] == 10)
-    drop = int(np.argmax(K < 10))
+    K_max = mpc_params.horizon.K_max
+    assert np.all(K[:3] >= K_max - 1) and K_max in K[:3]
+    drop = len(K) - int(np.argmax(K[::-1] >= K_max - 1))  # after the last period near K_max
     steps = -np.diff(K[drop - 1:])
     assert np.all(steps >= 0) and np.mean(steps == 1) >= 0.75
     assert K[-1] <= 1
 
 
 @pytest.mark.slow
-def test_marker_in_view_yaml_keeps_the_marker_until_the_final_steps(mpc_params):
-    """config/marker_in_view.yaml: the paper's "lost only during the final steps" (<= 0.6 s,
-    the issue's bound), still a landing within the bounds every scenario is held to."""
+def test_paper_horizon_yaml_lands_the_paper_scenario_but_loses_the_marker_early(mpc_params):
+    """config/paper_horizon.yaml, the paper's K_max = 10: the same figures but the marker's, which
+    its plans, too short to see the touchdown from far away, pitch out of the image early."""
     import dataclasses
 
     from uav_landing.params import load_mpc_params
 
-    mpc = load_mpc_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "marker_in_view.yaml"])
+    mpc = load_mpc_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "paper_horizon.yaml"])
     mpc = dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False))
     base = load_model_params(CONFIG / "ardrone_pioneer.yaml")
     sim = load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"])
@@ -80,10 +79,11 @@ def test_marker_in_view_yaml_keeps_the_marker_until_the_final_steps(mpc_params):
     model = scenario.model_params(base)
     m = run(scenario, model, sim, NmpcController(model, mpc)).metrics()
     assert m["outcome"] == "landed", m.get("crash_reason")
-    assert m["marker_lost_before_touchdown_s"] <= 0.6
     assert m["touchdown_time_s"] <= 2.5 and m["position_error_m"] <= 0.04
     assert m["input_bound_max"] <= 1.0 + 1e-9 and m["min_clearance_m"] >= -0.005
-    assert m["velocity_error_mps"] <= 0.5 and m["attitude_error_deg"] <= 10.0
+    assert m["velocity_error_mps"] <= 0.2 and m["attitude_error_deg"] <= 3.0
+    assert m["marker_lost_before_touchdown_s"] > 0.9
+    assert max(m["horizons"]) == 10
 
 
 @pytest.mark.slow

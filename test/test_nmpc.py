@@ -98,8 +98,9 @@ def test_horizon_search_keeps_the_cheapest_candidate_and_recentres(controller):
 
 
 def test_candidates_are_clipped_to_zero_and_k_max(controller, mpc_params):
-    controller.K_mean = mpc_params.horizon.K_max
-    assert controller._candidates() == [9, 10]
+    K_max = mpc_params.horizon.K_max
+    controller.K_mean = K_max
+    assert controller._candidates() == [K_max - 1, K_max]
     controller.K_mean = 0
     assert controller._candidates() == [0, 1]
 
@@ -155,7 +156,8 @@ def test_a_failed_period_flies_the_shifted_plan_then_hovers(controller, monkeypa
         self.K, np.zeros((self.K + 1, 12)), np.zeros((self.K, 4)), np.inf, 30, False, "failed"))
     out = controller.step(x_q, x_m, u_m)
     assert out.status.startswith("fallback") and "shifted plan" in out.status
-    np.testing.assert_allclose(out.u_q, plan_U[2])
+    # its u_q(2), clipped: the solver may leave an input a tolerance beyond its bound
+    np.testing.assert_allclose(out.u_q, np.clip(plan_U[2], -controller.u_B, controller.u_B))
     assert out.K_opt >= 1  # a fallback never cuts the motors
     statuses = [controller.step(x_q, x_m, u_m).status for _ in range(mpc_params.solver.max_failures)]
     assert statuses[-1].startswith("hover")
@@ -189,8 +191,9 @@ def test_with_a_perfect_model_it_lands_and_k_opt_counts_down(controller):
     x_q, x_m, u_m = paper_like_start(controller)
     outs = fly_nominal(controller, x_q, x_m, u_m, 30)
     Ks = [o.K_opt for _, _, o in outs]
-    assert Ks[0] == 10
-    first_drop = next(i for i, K in enumerate(Ks) if K < 10)
+    K_max = controller.mpc.horizon.K_max
+    assert Ks[0] == K_max
+    first_drop = next(i for i, K in enumerate(Ks) if K < K_max)
     assert first_drop >= 3
     tail = Ks[first_drop:Ks.index(0) + 1] if 0 in Ks else Ks[first_drop:]
     steps = -np.diff(tail)
@@ -242,13 +245,19 @@ def test_platform_prediction_is_the_robot_model_stepped_with_u_m_held(controller
 
 
 @pytest.fixture(scope="module")
-def view_controller(model_params):
-    """The controller with config/marker_in_view.yaml over the shipped settings, interpreted."""
+def view_controller(controller):
+    """The shipped settings keep the marker in view (mpc.constraints.blind_landing_s 0.4 s)."""
+    return controller
+
+
+@pytest.fixture(scope="module")
+def horizon_controller(model_params):
+    """The controller with config/paper_horizon.yaml over the shipped settings, interpreted."""
     from uav_landing.params import load_mpc_params
 
     from conftest import CONFIG
 
-    mpc = load_mpc_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "marker_in_view.yaml"])
+    mpc = load_mpc_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "paper_horizon.yaml"])
     return NmpcController(model_params, dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False)))
 
 
@@ -262,16 +271,17 @@ def _corner_pixels(controller, x_q, pred, k):
     return cam.project((corners - P_c) @ R_c)
 
 
-def test_view_steps_end_blind_landing_s_before_the_plan_ends(controller, view_controller):
+def test_view_steps_end_blind_landing_s_before_the_plan_ends(view_controller, horizon_controller):
     dt = view_controller.dt
     blind = view_controller.mpc.constraints.blind_landing_s
     for K, solver in view_controller.solvers.items():
         assert solver.view_steps == [k for k in range(2, K + 1) if (K - k) * dt >= blind - 1e-9]
     assert view_controller.solvers[10].view_steps == [2, 3, 4, 5]  # 0.4 s blind at dt = 0.08 s
     assert view_controller.solvers[6].view_steps == []  # the last 0.4 s of a landing may fly blind
-    # the shipped default (0.8 s = K_max dt) asks nothing: the NLPs have no such rows
-    assert all(s.view_steps == [] for s in controller.solvers.values())
-    assert controller.solvers[10].nw == view_controller.solvers[10].nw - 4
+    # paper_horizon.yaml (blind_landing_s 0.8 s = its K_max dt) asks nothing: no such rows
+    assert max(horizon_controller.solvers) == 10
+    assert all(s.view_steps == [] for s in horizon_controller.solvers.values())
+    assert horizon_controller.solvers[10].nw == view_controller.solvers[10].nw - 4
 
 
 def test_the_marker_view_price_fades_out_near_the_platform(view_controller):

@@ -252,7 +252,7 @@ def test_live_tuning_through_set_parameters(rig):
     res = _set(rig, "mpc.horizon.K_max", 5)
     assert not res.successful and "read-only" in res.reason
     assert rig.node.get_parameter("model.input_bounds.phi_B").value == 0.1
-    assert rig.node.controller.mpc.horizon.K_max == 10
+    assert rig.node.controller.mpc.horizon.K_max == 16
     # the command latency is live, but must end within its period (model.dt = 0.08 s)
     assert _set(rig, "mpc.horizon.command_latency_s", 0.03).successful
     assert rig.node.controller.mpc.horizon.command_latency_s == 0.03

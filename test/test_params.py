@@ -16,7 +16,7 @@ SHIPPED = CONFIG / "ardrone_pioneer.yaml"
 def test_shipped_file_holds_the_papers_values(model_params):
     p = model_params
     h = load_horizon_params(SHIPPED)
-    assert (h.K_max, p.dt) == (10, 0.08)
+    assert (h.K_max, p.dt) == (16, 0.08)
     b = p.input_bounds
     assert (b.zdot_B, b.phi_B, b.theta_B, b.r_B, b.mu) == (1.0, 0.35, 0.35, pytest.approx(math.pi / 2), 8)
     se = p.superellipsoid
@@ -91,10 +91,10 @@ def test_all_errors_are_reported_at_once(tmp_path):
 
 def test_relations_between_parameters_are_checked(tmp_path):
     doc = yaml.safe_load(SHIPPED.read_text())
-    doc["nmpc_controller"]["ros__parameters"]["mpc"]["horizon"]["K_init"] = 12
+    doc["nmpc_controller"]["ros__parameters"]["mpc"]["horizon"]["K_init"] = 20
     path = tmp_path / "h.yaml"
     path.write_text(yaml.safe_dump(doc))
-    with pytest.raises(ParameterError, match="'mpc.horizon.K_init': 12 exceeds mpc.horizon.K_max = 10"):
+    with pytest.raises(ParameterError, match="'mpc.horizon.K_init': 20 exceeds mpc.horizon.K_max = 16"):
         load_horizon_params(path)
 
 

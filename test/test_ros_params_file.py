@@ -23,7 +23,7 @@ def test_rclpy_reads_the_same_values_as_the_schema():
             got = node.get_parameter(info.name).value
             got = tuple(got) if info.type is tuple else got
             assert got == value, info.name
-        assert node.get_parameter("mpc.horizon.K_max").value == 10
+        assert node.get_parameter("mpc.horizon.K_max").value == 16
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)

@@ -60,7 +60,7 @@ def test_write_params_is_a_ros_parameter_file_with_the_scenario_platform(tmp_pat
         assert tuple(node.get_parameter("model.platform.offset_m").value) == pytest.approx(platform.offset_m)
         assert tuple(node.get_parameter("model.platform.size_m").value) == pytest.approx(platform.size_m)
         assert node.get_parameter("model.platform.marker.id").value == platform.marker.id
-        assert node.get_parameter("mpc.horizon.K_max").value == 10
+        assert node.get_parameter("mpc.horizon.K_max").value == 16
         node.destroy_node()
         plant = Node("sim_plant", context=context, automatically_declare_parameters_from_overrides=True)
         assert Path(plant.get_parameter("scenario").value) == PAPER.resolve()
