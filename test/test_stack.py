@@ -135,6 +135,8 @@ def test_paper_run_through_the_graph_lands_and_leaves_no_process(tmp_path):
     assert replay_main([str(tmp_path / "flight" / "bag"), "--json", str(tmp_path / "replay.json")]) == 0
     r = json.loads((tmp_path / "replay.json").read_text())
     assert r["replay"]["lost_in_handover"] == 0 and r["replay"]["controller_started"]
+    # the replayed controller flew the manoeuvre: a command for all but at most the last tick
+    assert r["commands"]["compared"] >= r["commands"]["recorded"] - 1 >= 10
     assert r["quad"]["replayed_vs_recorded_position_rms_m"] < 0.02  # the same filter on the same inputs, within the altimeter noise
     assert r["quad"]["replayed_vs_truth_position_rms_m"] < 0.05
     assert r["platform"]["replayed_vs_truth_position_rms_m"] < 0.1

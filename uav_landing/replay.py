@@ -58,6 +58,10 @@ OUTPUTS = {"/uav_landing/quad_state": "nav_msgs/msg/Odometry", "/uav_landing/pla
            "/uav_landing/command": "geometry_msgs/msg/TwistStamped", "/uav_landing/horizon": "std_msgs/msg/Int32",
            "/uav_landing/status": "std_msgs/msg/String"}
 HANDOVER_TIMEOUT_S = 2.0
+FLYING = ("APPROACH", "LANDING")  # nmpc_controller's statuses of a manoeuvre under way
+# The start service runs the controller's cold solve at K_init, interpreted here: 5-10 s at
+# K_max 16 on two cores. The bag's clock waits for it.
+START_TIMEOUT_S = 120.0
 
 
 class ReplayError(Exception):
@@ -203,7 +207,9 @@ def replay(bag: Path, controller: bool = True, reader: Any = None,
             recorded.feed(topic, reader.deserialize(msgtype, raw))
         if topic in INPUTS:
             inputs.append((topic, msgtype, raw))
-    start_at = next((t for t, s in recorded.status if s == "APPROACH"), None)
+    # the operator's start: the first flying status (LANDING at once where the first plan already
+    # ends at the touchdown, as K_max = 16 does on paper.yaml)
+    start_at = next((t for t, s in recorded.status if s in FLYING), None)
 
     _private_dds()
     import rclpy
@@ -288,7 +294,7 @@ def replay(bag: Path, controller: bool = True, reader: Any = None,
                         executor.spin_once(timeout_sec=0.0)
                     if not started and ns * 1e-9 >= start_at:
                         future = client.call_async(Trigger.Request())
-                        spin_until(future.done)
+                        spin_until(future.done, START_TIMEOUT_S)
                         started = bool(future.result() and future.result().success)
                     continue
                 if topic in targets:
@@ -308,7 +314,7 @@ def replay(bag: Path, controller: bool = True, reader: Any = None,
                 n.destroy_node()
             rclpy.try_shutdown(context=context)
     return recorded, replayed, {"inputs": len(inputs), "lost_in_handover": dropped,
-                                "controller_started": bool(controller and started), "wall_s": time.monotonic() - t_wall,
+                                "controller_started": bool(controller and start_at is not None and started), "wall_s": time.monotonic() - t_wall,
                                 "params_files": [str(p) for p in extra_params]}
 
 
