@@ -30,7 +30,7 @@ from uav_landing.nmpc import NmpcController
 from uav_landing.params import config_dir, load_model_params, load_mpc_params, load_sim_params
 from uav_landing.sim.closed_loop import FlightResult, run
 from uav_landing.sim.feedback import BiasedFeedback
-from uav_landing.sim.scenario import load_scenario
+from uav_landing.sim.scenario import ScenarioError, load_scenario
 
 
 
@@ -46,7 +46,8 @@ def gap_at_cut_mm(result: FlightResult) -> float | None:
 def main(argv: list[str] | None = None) -> int:
     cfg = config_dir()
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--scenario", type=Path, nargs="+", default=[cfg / "scenarios" / "paper.yaml"])
+    parser.add_argument("--scenario", type=Path, nargs="+", default=[cfg / "scenarios" / "paper.yaml"],
+                        help="scenario files, or the names of shipped ones (paper, steep, ...)")
     parser.add_argument("--params", type=Path, nargs="+", default=[cfg / "ardrone_pioneer.yaml"])
     parser.add_argument("--sim-params", type=Path, default=cfg / "sim.yaml")
     parser.add_argument("--clearance-cm", type=float, nargs="*", default=[-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5])
@@ -59,6 +60,14 @@ def main(argv: list[str] | None = None) -> int:
     if not all(np.isfinite(b).all() for b in biases):
         parser.error("biases must be finite")
 
+    scenarios = []
+    for path in args.scenario:
+        if not path.exists() and path.suffix == "" and (cfg / "scenarios" / f"{path}.yaml").exists():
+            path = cfg / "scenarios" / f"{path}.yaml"
+        try:
+            scenarios.append(load_scenario(path))
+        except ScenarioError as exc:
+            parser.error(str(exc))
     mpc = load_mpc_params(args.params)
     if args.no_jit:
         mpc = dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False))
@@ -67,8 +76,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{'v':>5s} {'att':>5s}  {'gap at cut':>10s}  graph ok")
     print(header)
     print("-" * len(header))
-    for path in args.scenario:
-        scenario = load_scenario(path)
+    for scenario in scenarios:
         model = scenario.model_params(load_model_params(args.params, "nmpc_controller"))
         controller = NmpcController(model, mpc)
         geometry = PlatformGeometry.from_params(model.platform)

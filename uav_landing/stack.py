@@ -100,9 +100,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="record only these topics (names of the graph's, e.g. /ardrone/imu /sim/outcome); "
                         "the summary and the report still see every topic they read")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage (default mcap)")
-    p.add_argument("--timeout", type=float, default=1200.0, metavar="S",
-                   help="wall-clock limit of the whole run (default 1200 s: the first run compiles the "
-                        "solvers, 90 s to 5.5 min on 2 cores)")
+    p.add_argument("--timeout", type=float, default=1800.0, metavar="S",
+                   help="wall-clock limit of the whole run (default 1800 s: the first run compiles the "
+                        "solvers, about 5.5 min for K = 2..16 on 2 cores, more on a slower machine)")
     return p
 
 
