@@ -58,9 +58,8 @@ OUTPUTS = {"/uav_landing/quad_state": "nav_msgs/msg/Odometry", "/uav_landing/pla
            "/uav_landing/command": "geometry_msgs/msg/TwistStamped", "/uav_landing/horizon": "std_msgs/msg/Int32",
            "/uav_landing/status": "std_msgs/msg/String"}
 HANDOVER_TIMEOUT_S = 2.0
-FLYING = ("APPROACH", "LANDING")  # nmpc_controller's statuses of a manoeuvre under way
-# The start service runs the controller's cold solve at K_init, interpreted here: 5-10 s at
-# K_max 16 on two cores. The bag's clock waits for it.
+# The start service runs the controller's cold solve at K_init, interpreted here: about a second
+# at K_max 16 on two cores, more on a slower machine. The bag's clock waits for it.
 START_TIMEOUT_S = 120.0
 
 
