@@ -369,3 +369,19 @@ def test_a_command_latency_of_a_whole_period_is_refused(model_params, mpc_params
     with pytest.raises(ValueError, match="command_latency_s"):
         controller.retune(late, model_params.input_bounds)
     assert controller.mpc.horizon.command_latency_s == 0.0  # the refused value did not stick
+
+
+def test_a_guess_starts_each_marker_view_slack_at_its_steps_largest_violation(view_controller):
+    """The initial slacks, one CasADi call for all steps, equal max(0, max of the step's rows)."""
+    ctrl = view_controller
+    K = 10
+    steps = ctrl.solvers[K].view_steps
+    x_q, x_m, u_m = paper_like_start(ctrl)
+    pred = predict_platform(x_m, u_m, ctrl.geometry, ctrl.dt, K, ctrl.c_land)
+    X = np.tile(x_q, (K + 1, 1))
+    X[:, 7] = np.radians(np.linspace(-30.0, 30.0, K + 1))  # pitched from nose-up to nose-down
+    wv = ctrl.terms.weight_vector(1.5)
+    got = np.asarray(ctrl.terms.view_slack_function(len(steps))(X[steps].T, pred.table[steps].T, wv)).ravel()
+    want = [max(0.0, float(np.max(np.asarray(ctrl.terms.marker_view(X[k], pred.table[k], wv))))) for k in steps]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert min(want) == 0.0 < max(want)  # some steps see the whole marker, some do not
