@@ -89,8 +89,8 @@ nmpc_controller:
         # (nose down to the 20 deg bound, then the underdamped overshoot to ~30 deg nose-up) takes
         # about 1.1 s, and a plan that cannot see its end dashes nose-down, low, and pitches the
         # marker out of the image a second before touchdown. With 16 every plan of paper.yaml
-        # ends at the touchdown from the first period on; 12-15 land at 3.0-3.2 deg, 16, 17 and
-        # 20 at 2.7-2.9 (uav-landing-sim; config/paper_horizon.yaml flies the paper's 10).
+        # ends at the touchdown from the first period on; 12-15 and 18 land at 3.1-3.2 deg,
+        # 16, 17 and 20 at 2.7-2.9 (uav-landing-sim; config/paper_horizon.yaml flies the paper's 10).
         # Start the search at K_max and look one step either side (r = 1).
         K_max: 16
         K_init: 16
