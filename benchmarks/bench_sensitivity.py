@@ -30,7 +30,7 @@ from uav_landing.nmpc import NmpcController
 from uav_landing.params import config_dir, load_model_params, load_mpc_params, load_sim_params
 from uav_landing.sim.closed_loop import FlightResult, run
 from uav_landing.sim.feedback import BiasedFeedback
-from uav_landing.sim.scenario import ScenarioError, load_scenario
+from uav_landing.sim.scenario import ScenarioError, load_scenario, scenarios_dir
 
 
 
@@ -46,7 +46,7 @@ def gap_at_cut_mm(result: FlightResult) -> float | None:
 def main(argv: list[str] | None = None) -> int:
     cfg = config_dir()
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--scenario", type=Path, nargs="+", default=[cfg / "scenarios" / "paper.yaml"],
+    parser.add_argument("--scenario", type=Path, nargs="+", default=[scenarios_dir() / "paper.yaml"],
                         help="scenario files, or the names of shipped ones (paper, steep, ...)")
     parser.add_argument("--params", type=Path, nargs="+", default=[cfg / "ardrone_pioneer.yaml"])
     parser.add_argument("--sim-params", type=Path, default=cfg / "sim.yaml")
@@ -62,8 +62,8 @@ def main(argv: list[str] | None = None) -> int:
 
     scenarios = []
     for path in args.scenario:
-        if not path.exists() and path.suffix == "" and (cfg / "scenarios" / f"{path}.yaml").exists():
-            path = cfg / "scenarios" / f"{path}.yaml"
+        if not path.exists() and path.suffix == "" and (scenarios_dir() / f"{path}.yaml").exists():
+            path = scenarios_dir() / f"{path}.yaml"
         try:
             scenarios.append(load_scenario(path))
         except ScenarioError as exc:
