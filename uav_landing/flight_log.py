@@ -22,9 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from uav_landing.nodes.common import rotation_of, stamp_s
-
-FLYING = ("APPROACH", "LANDING")
+from uav_landing.nodes.common import FLYING, rotation_of, stamp_s
 
 TOPICS: dict[str, str] = {
     "/sim/quad_state": "nav_msgs/msg/Odometry",

@@ -32,6 +32,9 @@ SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, durability=Du
 # Commands and status: reliable, never transient-local (nothing may need it to connect).
 COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
                          history=HistoryPolicy.KEEP_LAST, depth=10)
+# The controller's states (its /uav_landing/status) in which its commands fly the drone; the
+# node, the flight log and the replay must agree on them.
+FLYING = ("APPROACH", "LANDING")
 
 _SCALAR_TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER,
                  str: Parameter.Type.STRING, bool: Parameter.Type.BOOL}

@@ -51,7 +51,7 @@ from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
 from uav_landing.nmpc.controller import latency_problem
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range,
+from uav_landing.nodes.common import (COMMAND_QOS, FLYING, SENSOR_QOS, declare_from_schema, float_range,
                                       read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.nodes.rviz import LandingMarkers
 from uav_landing.params import InputBounds, ModelParams, MpcParams, config_dir, read_ros_yaml
@@ -59,7 +59,6 @@ from uav_landing.params import InputBounds, ModelParams, MpcParams, config_dir, 
 NAME = "nmpc_controller"
 FRAME_ID = "odom"
 HOVER = np.zeros(4)
-FLYING = ("APPROACH", "LANDING")
 STREAMS = ("quad_state", "platform_state", "platform_input")
 MAX_EXTRAPOLATION_S = 0.1  # an estimate is predicted to the tick at most this far (older: as is)
 
