@@ -101,6 +101,13 @@ nmpc_controller:
         # expect tens of ms: set it, or the flare comes late (10 ms unaccounted for: 0.43 m/s at
         # contact instead of 0.15 on paper.yaml; 30 ms: a crash).
         command_latency_s: 0.0
+        # The drone keeps flying its last command for two periods after K_opt = 0 before the
+        # motors stop (the paper stops them at once). An estimate that puts the hull on the plane
+        # while it is still millimetres above then meets it under power at the planned approach
+        # speed (weights.touchdown_speed_mps) instead of in free fall: uav-landing-sim on
+        # paper.yaml with the clearance believed 1 cm too low lands at 0.26 m/s instead of 0.45
+        # (benchmarks/bench_sensitivity.py; README, "The touchdown").
+        touchdown_hold_s: 0.16
       weights:
         # Started from the prototype's weights (DESIGN.md section 5) and tuned in the closed loop
         # with the mismatched plant (~150 variants). Q_A over [P_q - P_target (3), V_q (3), euler_q (3),
@@ -128,11 +135,18 @@ nmpc_controller:
         # 41 it lands at 0.1-0.2 m/s and <= 3 deg on paper.yaml and the flat scenarios.
         # (41 and 63 with the paper's horizon and no marker constraint, config/paper_horizon.yaml.)
         Q_L_velocity: 20.0
-        Q_L_alignment: 75.0
+        Q_L_alignment: 130.0
         Q_L_rate: 0.9
         # Without it the plan ends hovering 2-3 cm above the plane (each cm costs ~0.4 m/s at
         # contact once the motors stop).
         Q_lambda: 20000.0
+        # A touchdown that does not brake into the plane: 0.1 m/s along -n_p, with little
+        # acceleration along n_p under the last command, which horizon.touchdown_hold_s keeps
+        # flying. The paper's J_L (both 0) brakes the normal speed to zero at the planned
+        # contact, so 5 mm of clearance error either way cost 0.15 m/s there. Q_L_alignment
+        # rose from 75 with them to keep the attitude error within 3 deg.
+        touchdown_speed_mps: 0.1
+        Q_L_normal_acceleration: 2.0
         slack_penalty: 1000.0
         # The marker-view constraint's exact (L1) penalty, see constraints.blind_landing_s.
         marker_view_penalty: 200.0

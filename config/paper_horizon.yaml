@@ -14,12 +14,15 @@ nmpc_controller:
       horizon:
         K_max: 10
         K_init: 10
+        touchdown_hold_s: 0.0
       weights:
         W_V: 5.0
         Q_L_velocity: 41.0
         Q_L_alignment: 63.0
         Q_L_rate: 0.9
         Q_lambda: 10000.0
+        touchdown_speed_mps: 0.0
+        Q_L_normal_acceleration: 0.0
       constraints:
         # at K_max dt: no marker-view constraint
         blind_landing_s: 0.8

@@ -91,7 +91,7 @@ def test_a_command_latency_is_flown_out_when_the_controller_knows_it(mpc_params)
     """40 ms from a period's start to its command acting (a drone over WiFi): unaccounted for, the
     flare comes late and the paper scenario lands far harder than the paper's figures (measured:
     0.43 m/s at 10 ms, a crash at 30 ms); with mpc.horizon.command_latency_s set to it, each plan
-    starts where the drone will be when its first command acts, and the figures hold."""
+    starts where the drone will be when its first command acts, and it lands as gently."""
     import dataclasses
 
     import yaml
@@ -115,5 +115,46 @@ def test_a_command_latency_is_flown_out_when_the_controller_knows_it(mpc_params)
     m = fly(0.04)
     assert m["landed"], m.get("crash_reason")
     assert m["touchdown_time_s"] <= 2.5 and m["position_error_m"] <= 0.04
-    assert m["velocity_error_mps"] <= 0.2 and m["attitude_error_deg"] <= 3.0
+    # measured 0.23 m/s: the touchdown approaches at mpc.weights.touchdown_speed_mps, 0.19 m/s
+    # here without the latency; issue 4's 0.3 m/s is the figure for a drone over WiFi
+    assert m["velocity_error_mps"] <= 0.3 and m["attitude_error_deg"] <= 3.0
     assert m["input_bound_max"] <= 1.0 + 1e-9 and m["min_clearance_m"] >= -0.005
+
+
+@pytest.mark.slow
+def test_the_touchdown_survives_a_centimetre_of_clearance_error_the_papers_does_not(mpc_params):
+    """Through the node graph the clearance estimate is 0.2-0.9 cm off at the last ticks (README,
+    "Known limitations"). The paper's J_L brakes the normal speed to zero at the planned contact
+    and cuts the motors at K_opt = 0: believed 1 cm closer than it is, the drone falls that
+    centimetre (sqrt(2 g cos 31.5 deg 0.01) = 0.41 m/s, measured 0.45). The default touchdown
+    approaches at 0.1 m/s with the last command flown on (mpc.horizon.touchdown_hold_s), so the
+    same error, and 5 mm the other way, land within issue 4's 0.3 m/s."""
+    import dataclasses
+
+    from uav_landing.models import PlatformGeometry
+    from uav_landing.sim.feedback import BiasedFeedback
+
+    base = load_model_params(CONFIG / "ardrone_pioneer.yaml")
+    sim = load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"])
+    scenario = load_scenario(scenarios_dir() / "paper.yaml")
+    model = scenario.model_params(base)
+    geometry = PlatformGeometry.from_params(model.platform)
+    papers = dataclasses.replace(
+        mpc_params, horizon=dataclasses.replace(mpc_params.horizon, touchdown_hold_s=0.0),
+        weights=dataclasses.replace(mpc_params.weights, touchdown_speed_mps=0.0, Q_L_normal_acceleration=0.0))
+
+    def fly(mpc, bias_m):
+        controller = NmpcController(model, mpc)
+        try:
+            return run(scenario, model, sim, BiasedFeedback(controller, geometry, bias_m)).metrics()
+        finally:
+            controller.close()
+
+    for bias_m in (-0.01, 0.005):
+        m = fly(mpc_params, bias_m)
+        assert m["landed"], (bias_m, m.get("crash_reason"))
+        assert m["velocity_error_mps"] <= 0.3, bias_m
+        assert m["attitude_error_deg"] <= 4.0 and m["position_error_m"] <= 0.08, bias_m
+    m = fly(papers, -0.01)
+    assert m["motors_off_time_s"] is not None and m["motors_off_time_s"] < m["touchdown_time_s"]
+    assert m["velocity_error_mps"] > 0.38

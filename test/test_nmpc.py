@@ -143,8 +143,11 @@ def test_a_warm_solve_needs_far_fewer_iterations_than_a_cold_one(controller):
     pred_next = predict_platform(MobileRobotModel.step(x_m, u_m, controller.dt), u_m, controller.geometry,
                                  controller.dt, K, controller.c_land)
     warm = controller.solvers[K].solve(x_next, cold.U[1], pred_next, 1.0, guess)
-    assert cold.usable and warm.usable
-    assert warm.iterations < cold.iterations / 2
+    # the same problem from the all-zero guess, as the first solve was
+    again = controller.solvers[K].solve(x_next, cold.U[1], pred_next, 1.0, np.zeros((K, 4)), max_iter=500)
+    assert cold.usable and warm.usable and again.usable
+    # measured 24 against 43 (with the paper's J_L, 23 against 48)
+    assert warm.iterations <= 0.6 * again.iterations
 
 
 def test_a_failed_period_flies_the_shifted_plan_then_hovers(controller, monkeypatch, mpc_params):
@@ -201,9 +204,63 @@ def test_with_a_perfect_model_it_lands_and_k_opt_counts_down(controller):
     assert 0 in Ks
 
 
+def test_after_k_opt_zero_the_last_command_flies_on_for_the_hold_then_the_motors_stop(controller):
+    """mpc.horizon.touchdown_hold_s: the periods after K_opt = 0 return the command flying then
+    (status touchdown, not complete), ceil(hold / dt) of them, then complete with hover. That
+    command is the plan's last: at the state it flies into, the drone approaches the plane at
+    about weights.touchdown_speed_mps with little acceleration along the normal, so a contact a
+    few millimetres off the plan comes at about that speed."""
+    from uav_landing.control import TOUCHDOWN
+
+    x_q, x_m, u_m = paper_like_start(controller)
+    outs = fly_nominal(controller, x_q, x_m, u_m, 30)
+    first = next(i for i, (_, _, o) in enumerate(outs) if o.K_opt == 0)
+    hold = int(np.ceil(controller.mpc.horizon.touchdown_hold_s / controller.dt - 1e-9))
+    assert hold == 2  # the shipped 0.16 s at dt = 0.08 s
+    x_td, u_flying, out = outs[first]
+    # the period's own figures: the K = 0 roll-out is its plan (what the node draws)
+    assert np.asarray(out.plan).shape == (1, 12) and np.isfinite(out.cost) and out.solve_ms > 0
+    assert out.cost == out.candidates[0] == min(out.candidates.values())
+    for x, u, out in outs[first:first + hold]:
+        assert out.status == TOUCHDOWN and not out.complete
+        np.testing.assert_array_equal(out.u_q, u_flying)
+    after = outs[first + hold][2]
+    assert after.complete and after.K_opt == 0 and not np.any(after.u_q)
+    # the touchdown state under the held command, against the platform (straight, at V_ROBOT)
+    P_p, R_p = controller.geometry.pose(MobileRobotModel.step(x_m, u_m, first * controller.dt))
+    n = R_p[:, 2]
+    V_p = np.asarray(controller.geometry.velocity(x_m)[0], dtype=float)
+    v_n = float(n @ (x_td[3:6] - V_p))
+    a_n = float(n @ np.asarray(controller.terms.quad.xdot(x_td, u_flying), dtype=float).ravel()[3:6])
+    assert -0.3 <= v_n <= -0.05
+    # near zero (measured 0.1 m/s^2): the motors cut would make it g cos(tilt), 8.4 m/s^2 on the
+    # paper's platform; the paper's J_L (below) brakes into the plane instead
+    assert abs(a_n) <= 1.0
+
+    mpc = controller.mpc
+    papers = NmpcController(controller.model, dataclasses.replace(
+        mpc, horizon=dataclasses.replace(mpc.horizon, touchdown_hold_s=0.0),
+        weights=dataclasses.replace(mpc.weights, touchdown_speed_mps=0.0, Q_L_normal_acceleration=0.0)))
+    try:
+        outs = fly_nominal(papers, x_q, x_m, u_m, 30)
+    finally:
+        papers.close()
+    first = next(i for i, (_, _, o) in enumerate(outs) if o.K_opt == 0)
+    assert outs[first][2].complete  # no hold: motors off at K_opt = 0
+    x_td, u_flying, _ = outs[first]
+    P_p, R_p = papers.geometry.pose(MobileRobotModel.step(x_m, u_m, first * papers.dt))
+    a_n_papers = float(R_p[:, 2] @ np.asarray(papers.terms.quad.xdot(x_td, u_flying), dtype=float).ravel()[3:6])
+    # measured 6.3 m/s^2 (approaching at 0.03 m/s): each millimetre of clearance error moves the
+    # contact onto a steep slope of the speed
+    assert a_n_papers > 3.0
+
+
 def test_superellipse_inputs_are_selectable_and_inside_g_b(model_params, mpc_params):
+    # IPOPT's first warm solves with the superellipse need 49-57 iterations (the touchdown terms
+    # of J_L; 30, the shipped cap, is what fatrop needs with the box)
     mpc = dataclasses.replace(mpc_params, constraints=dataclasses.replace(
-        mpc_params.constraints, input_constraint="superellipse"))
+        mpc_params.constraints, input_constraint="superellipse"),
+        solver=dataclasses.replace(mpc_params.solver, max_iter=60))
     ctrl = NmpcController(model_params, mpc, backend="ipopt")
     x_q, x_m, u_m = paper_like_start(ctrl)
     ctrl.reset(x_q, x_m, u_m, np.zeros(4))

@@ -15,6 +15,10 @@ from typing import Protocol
 
 import numpy as np
 
+# The status of the periods after K_opt = 0 in which the last command keeps flying before the
+# motors stop (mpc.horizon.touchdown_hold_s): a contact later than estimated comes under power.
+TOUCHDOWN = "touchdown"
+
 
 @dataclass
 class ControlOutput:
@@ -23,7 +27,8 @@ class ControlOutput:
     u_q: np.ndarray
     """[zdot_des, phi_des, theta_des, r_des] to apply during the next period; always within bounds."""
     K_opt: int
-    """The chosen horizon; 0 = manoeuvre complete, cut the motors."""
+    """The chosen horizon; 0 = touchdown: the manoeuvre is complete (cut the motors), unless the
+    status is :data:`TOUCHDOWN` (the last command still flying, mpc.horizon.touchdown_hold_s)."""
     status: str
     """'ok', or why the command is a fallback ('fallback: ...', 'hover: ...', 'refused: ...')."""
     solve_ms: float = 0.0
@@ -41,7 +46,8 @@ class ControlOutput:
 
     @property
     def complete(self) -> bool:
-        return self.K_opt == 0
+        """The manoeuvre is over: the motors stop now."""
+        return self.K_opt == 0 and self.status != TOUCHDOWN
 
 
 class LandingController(Protocol):

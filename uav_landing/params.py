@@ -144,6 +144,10 @@ class HorizonParams:
     command_latency_s: float = spec("s", 0.0, 0.5, "time from a control period's start to its command acting on the "
                                     "drone (bridge, radio, firmware); each plan starts from the state predicted that "
                                     "far ahead under the command still flying; shorter than model.dt")
+    touchdown_hold_s: float = spec("s", 0.0, 1.0, "after K_opt = 0 the last command keeps flying this long (whole "
+                                   "periods, rounded up) before the manoeuvre is complete and the motors stop, so that "
+                                   "a contact later than estimated comes under power, not in free fall; 0: motors off "
+                                   "at K_opt = 0, as in the paper")
 
     def cross_check(self, prefix: str) -> list[str]:
         if self.K_init > self.K_max:
@@ -169,6 +173,11 @@ class CostWeights:
     Q_L_alignment: float = spec("-", 0.0, 1e6, "J_L weight on 2 (1 - cos gamma_i), the smooth alignment of each axis")
     Q_L_rate: float = spec("s^2", 0.0, 1e6, "J_L weight on omega_q - R_q^T R_p omega_p")
     Q_lambda: float = spec("1/m^2", 0.0, 1e8, "terminal clearance weight on lambda_qp(x_K)^2: touch down, do not hover above")
+    touchdown_speed_mps: float = spec("m/s", 0.0, 1.0, "J_L's velocity term pulls V_q - V_p at touchdown towards this "
+                                      "speed into the platform, along -n_p (0: towards V_q = V_p, the paper's)")
+    Q_L_normal_acceleration: float = spec("s^4/m^2", 0.0, 1e6, "J_L weight on the squared acceleration relative to the "
+                                          "platform along its normal at touchdown, under the command flown into it "
+                                          "(which horizon.touchdown_hold_s keeps flying); 0: the paper's J_L")
     slack_penalty: float = spec("1/m", 0.0, 1e8, "L1 price of softening the collision constraint g_c")
     marker_view_penalty: float = spec("1/m", 1.0, 1e8, "L1 price per metre by which a marker corner lies outside the image (across the optical axis, at its depth), at the steps before a plan's last constraints.blind_landing_s")
 

@@ -2,9 +2,11 @@
 
 Each period: predict the platform, solve the inner NLP for every feasible candidate
 K_mean - r .. K_mean + r, keep the cheapest (K_opt, X, U), set K_mean = K_opt and send u_q(1).
-K_opt = 0 ends the manoeuvre (motors off). Nothing unsafe leaves this class: non-finite inputs
-are refused, a period whose solves all fail flies the previous plan shifted by one step, and
-after ``max_failures`` such periods the command is hover; every command is clipped to u_B.
+K_opt = 0 is the touchdown: the last command flies on for mpc.horizon.touchdown_hold_s (status
+``touchdown``), then the manoeuvre is complete (motors off). Nothing unsafe leaves this class:
+non-finite inputs are refused, a period whose solves all fail flies the previous plan shifted by
+one step, and after ``max_failures`` such periods the command is hover; every command is clipped
+to u_B.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from typing import Iterable
 
 import numpy as np
 
-from uav_landing.control import ControlOutput
+from uav_landing.control import TOUCHDOWN, ControlOutput
 from uav_landing.models import MobileRobotModel, PlatformGeometry
 from uav_landing.nmpc.jit import cache_dir
 from uav_landing.nmpc.problem import CostTerms, InnerSolution, InnerSolver, PlatformPredictor, compile_solver
@@ -87,6 +89,7 @@ class NmpcController:
         self._previous: dict[int, InnerSolution] = {}
         self.failures = 0
         self.done = False
+        self.hold_left = 0  # periods the last command still flies after K_opt = 0
 
     def close(self) -> None:
         """Stop the solver threads (the controller cannot step after this)."""
@@ -145,6 +148,7 @@ class NmpcController:
         self._previous = {}
         self.failures = 0
         self.done = False
+        self.hold_left = 0
         if not self._finite(x_q, x_m, u_m):
             raise ValueError("cannot start a manoeuvre from a non-finite state")
         K = max(self.K_mean, 2)
@@ -159,7 +163,7 @@ class NmpcController:
     def step(self, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray) -> ControlOutput:
         t0 = time.perf_counter()
         if self.done:
-            return ControlOutput(HOVER.copy(), 0, "complete")
+            return self._touched_down()
         if not self._finite(x_q, x_m, u_m):
             return self._fallback("refused: non-finite state or platform input", t0)
         x_q, x_m, u_m = (np.asarray(a, dtype=float) for a in (x_q, x_m, u_m))
@@ -195,8 +199,9 @@ class NmpcController:
         self.plan = _Plan(best.K, best.X, best.U)
         if best.K == 0:
             self.done = True
-            return ControlOutput(HOVER.copy(), 0, "complete", self._ms(t0), 0, total_iterations,
-                                 best.cost, best.X, candidates)
+            self.hold_left = int(np.ceil(self.mpc.horizon.touchdown_hold_s / self.dt - 1e-9))
+            return self._touched_down(solve_ms=self._ms(t0), iterations_total=total_iterations, cost=best.cost,
+                                      plan=best.X, candidates=candidates)
         # u_q(1) of the plan; a K = 1 plan has none and holds u_q(0) for its last period
         u_next = self._clip(best.U[1] if best.K >= 2 else best.U[0])
         self.u_previous, self.u_applied = self.u_applied, u_next
@@ -204,6 +209,16 @@ class NmpcController:
                              best.cost, best.X, candidates)
 
     # -- helpers ---------------------------------------------------------------------------
+    def _touched_down(self, **figures) -> ControlOutput:
+        """A period after K_opt = 0: the last command again while the hold lasts, then complete.
+
+        The command is the one flying (u_applied): the plan's last, which J_L's normal-acceleration
+        term made one that keeps approaching the plane at weights.touchdown_speed_mps."""
+        if self.hold_left > 0:
+            self.hold_left -= 1
+            return ControlOutput(self.u_applied.copy(), 0, TOUCHDOWN, **figures)
+        return ControlOutput(HOVER.copy(), 0, "complete", **figures)
+
     def _solve_all(self, jobs: dict) -> None:
         """Run the prepared solves, longest first, each on the next free thread, this one included.
 

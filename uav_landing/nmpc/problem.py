@@ -44,8 +44,8 @@ NP_STAGE = 21
 # controller takes effect at the next period without rebuilding (or recompiling) anything.
 # Order: Q_A (12), R_A (4), W_L, Q_L position, velocity, alignment, rate, Q_lambda, slack
 # penalty, eps_cone, u_B (4), position_huber, marker-view penalty, marker margin (px), marker
-# half side (m).
-NP_WEIGHTS = 12 + 4 + 8 + 4 + 1 + 3
+# half side (m), touchdown speed, Q_L normal acceleration.
+NP_WEIGHTS = 12 + 4 + 8 + 4 + 1 + 3 + 2
 NP_HEAD = NX + NU + 2 + NP_WEIGHTS  # x_q0, u_q0, w_a, w_v, weights
 # Common subexpressions merged in each stage's Functions (the camera pose of the four marker
 # corners and J_V, the rotations shared by the dynamics and the clearance), which the NLPs built
@@ -62,7 +62,8 @@ def weight_vector(w: CostWeights, u_B: Sequence[float], marker_margin_px: float,
     """The NLP's weight parameters, in the order the problem reads them."""
     return np.array([*w.Q_A, *w.R_A, w.W_L, w.Q_L_position, w.Q_L_velocity, w.Q_L_alignment,
                      w.Q_L_rate, w.Q_lambda, w.slack_penalty, w.eps_cone, *u_B, w.position_huber_m,
-                     w.marker_view_penalty, marker_margin_px, marker_size_m / 2.0], dtype=float)
+                     w.marker_view_penalty, marker_margin_px, marker_size_m / 2.0, w.touchdown_speed_mps,
+                     w.Q_L_normal_acceleration], dtype=float)
 
 
 @dataclass
@@ -156,6 +157,7 @@ class CostTerms:
         Q_A, R_A = wv[0:12], wv[12:16]
         W_L, Q_Lp, Q_Lv, Q_La, Q_Lr, Q_lam = (wv[16 + i] for i in range(6))
         eps_cone, u_B, huber = wv[23], wv[24:28], wv[28]
+        v_td, Q_Lan = wv[32], wv[33]
 
         self.f_z = ca.Function("f_z", [x, u], [self.quad.step(x, u)], ["x", "u"], ["x_next"], CSE)
 
@@ -186,9 +188,16 @@ class CostTerms:
         e2 = ca.sumsqr(x[0:3] - P_t)
         h2 = huber**2
         J_pos = ca.if_else(huber > 0, 2.0 * h2 * (ca.sqrt(1.0 + e2 / (h2 + 1e-12)) - 1.0), e2)
-        J_L = (W_L * K**2 + Q_Lp * J_pos + Q_Lv * ca.sumsqr(x[3:6] - V_t)
+        # the target velocity: the platform's, plus v_td into it along -n_p
+        J_L = (W_L * K**2 + Q_Lp * J_pos + Q_Lv * ca.sumsqr(x[3:6] - V_t + v_td * R_p[:, 2])
                + Q_La * align + Q_Lr * ca.sumsqr(rate_err) + Q_lam * lam**2)
         self.terminal = ca.Function("terminal", [x, p, wv, K], [J_L], CSE)
+        # J_L's term on the acceleration relative to the platform along n_p at touchdown, under
+        # the command u that flies into it and then on (horizon.touchdown_hold_s): near zero, a
+        # contact a little later or earlier than planned comes at about the planned speed. The
+        # platform's acceleration is that of its rigid rotation at constant speed, omega x V_t.
+        a_n = ca.dot(R_p[:, 2], self.quad.xdot(x, u)[3:6] - ca.cross(omega_w, V_t))
+        self.touchdown_acceleration = ca.Function("touchdown_acceleration", [x, u, p, wv], [Q_Lan * a_n**2], CSE)
 
         # The whole marker in the image: each corner margin pixels inside each edge, as
         # rows <= 0 that are linear in the corner's optical-frame coordinates (x, y, z), in metres.
@@ -276,6 +285,7 @@ class CostTerms:
             X.append(np.asarray(self.f_z(x_q0, u_q0)).ravel())
         J = sum(float(self.stage_state(X[k], pred.stage_params(k), wv, w_a, w_v)) for k in range(K + 1))
         J += float(self.terminal(X[K], pred.stage_params(K), wv, K))
+        J += float(self.touchdown_acceleration(X[K], u_q0, pred.stage_params(K), wv))
         return J, np.array(X)
 
 
@@ -359,6 +369,8 @@ class InnerSolver:
             view_slack = c[k][c[k].shape[0] - 1] if k in view else None
             path(k, x_k, slack, view_slack)
             J += terms.stage_state(x_k, stage_p[k], wv, w_a, w_v) + terms.stage_input(u_k, v_k, wv, w_a)
+            if k == K - 1:  # in this stage's own variables: x_q(K) = f_z(x_k, u_k) under u_k
+                J += terms.touchdown_acceleration(terms.f_z(x_k, u_k), u_k, stage_p[K], wv)
             if slack is not None:
                 J += rho * slack
             if view_slack is not None:

@@ -13,7 +13,8 @@
   angular.z = omega), ``/uav_landing/platform_input`` (TwistStamped, u_m = [v, omega]).
   Non-finite messages (or a zero-norm quaternion) are dropped with a throttled warning.
 - A node-clock timer of model.dt (use_sim_time honoured) runs the state machine
-  IDLE -> (~/start) APPROACH -> LANDING (K_opt < K_max) -> COMPLETE (K_opt = 0), ~/abort -> ABORT,
+  IDLE -> (~/start) APPROACH -> LANDING (K_opt < K_max; after K_opt = 0 the last command flies
+  on for mpc.horizon.touchdown_hold_s) -> COMPLETE (motors off), ~/abort -> ABORT,
   and publishes every period: command (hover = all zero unless flying on fresh estimates),
   status, plan (empty when not solving), /diagnostics; horizon whenever there is a K_opt
   (flying periods and COMPLETE); ``/uav_landing/markers`` (RViz MarkerArray in odom: plan,
@@ -47,6 +48,7 @@ from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from uav_landing.control import TOUCHDOWN
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
@@ -269,7 +271,7 @@ class NmpcControllerNode(Node):
         self.pending = None
         if flying:
             out = self.last = self.controller.step(*estimates)
-            if out.K_opt == 0:
+            if out.complete:
                 self.state = "COMPLETE"
             else:
                 self.pending = np.array(out.u_q, dtype=float)
@@ -295,7 +297,7 @@ class NmpcControllerNode(Node):
 
     def _diagnose(self, stamp, ages, reason, out) -> None:
         st = DiagnosticStatus(name=f"{NAME}: NMPC", hardware_id="ardrone")
-        solver_ok = out is None or out.status in ("ok", "complete")
+        solver_ok = out is None or out.status in ("ok", "complete", TOUCHDOWN)
         if reason is not None:
             st.level, st.message = DiagnosticStatus.WARN, f"hover: {reason}"
         elif not solver_ok:

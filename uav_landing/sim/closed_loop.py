@@ -3,7 +3,9 @@
 Timing is the one of :mod:`uav_landing.control`: at t_k = k dt the controller gets the true
 x_q, x_m and the robot's current u_m, and returns u_q(1); the plant flies, during
 [t_k, t_k + dt), the command returned at the previous period (the start's trim command at
-k = 0). K_opt = 0 cuts the motors at t_k, and the controller is not called again. Each command
+k = 0). A complete output (K_opt = 0 and, once mpc.horizon.touchdown_hold_s of periods have flown
+the last command on, status complete) cuts the motors at t_k, and the controller is not called
+again. Each command
 takes effect ``disturbances.latency_s`` after it is issued. The flight stops at its outcome.
 """
 
@@ -81,7 +83,7 @@ class FlightResult:
     x_m_end: np.ndarray
     min_clearance_m: float | None
     motors_off_time_s: float | None
-    """When the motors really stopped (K_opt = 0 plus the latency), None if they never did."""
+    """When the motors really stopped (the complete period plus the latency), None if they never did."""
 
     def metrics(self) -> dict[str, Any]:
         """The flight's figures, JSON-serialisable.
@@ -198,7 +200,7 @@ def run(scenario: Scenario, model_params: ModelParams, sim_params: SimParams,
                 raise ValueError(f"controller returned the command {out.u_q!r} at t = {t_k:.2f} s")
             row.update(u_q=u, K_opt=int(out.K_opt), solve_ms=float(out.solve_ms), status=out.status,
                        controller_called=True)
-            if out.K_opt == 0:
+            if out.complete:
                 plant.cut_motors(t_k)
                 complete, u_next = True, None
             else:
