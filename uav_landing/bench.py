@@ -84,7 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             metrics = run(scenario, model, sim, rec).metrics()
             reset_ms.append(rec.reset_ms)
         controller.close()
-        ms = np.array([o.solve_ms for o in rec.outputs if o.K_opt > 0 or o.status == "complete"])
+        # the periods that searched the horizon: not those after K_opt = 0 (the touchdown hold)
+        ms = np.array([o.solve_ms for o in rec.outputs if o.K_opt > 0 or o.candidates])
         its = np.array([o.iterations_total for o in rec.outputs])
         rows.append((backend, ms, its, float(np.median(reset_ms)), build_s, metrics))
 
