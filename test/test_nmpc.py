@@ -221,13 +221,13 @@ def test_after_k_opt_zero_the_last_command_flies_on_for_the_hold_then_the_motors
     # the period's own figures: the K = 0 roll-out is its plan (what the node draws)
     assert np.asarray(out.plan).shape == (1, 12) and np.isfinite(out.cost) and out.solve_ms > 0
     assert out.cost == out.candidates[0] == min(out.candidates.values())
-    for x, u, out in outs[first:first + hold]:
+    for _, _, out in outs[first:first + hold]:
         assert out.status == TOUCHDOWN and not out.complete
         np.testing.assert_array_equal(out.u_q, u_flying)
     after = outs[first + hold][2]
     assert after.complete and after.K_opt == 0 and not np.any(after.u_q)
     # the touchdown state under the held command, against the platform (straight, at V_ROBOT)
-    P_p, R_p = controller.geometry.pose(MobileRobotModel.step(x_m, u_m, first * controller.dt))
+    _, R_p = controller.geometry.pose(MobileRobotModel.step(x_m, u_m, first * controller.dt))
     n = R_p[:, 2]
     V_p = np.asarray(controller.geometry.velocity(x_m)[0], dtype=float)
     v_n = float(n @ (x_td[3:6] - V_p))
@@ -248,7 +248,7 @@ def test_after_k_opt_zero_the_last_command_flies_on_for_the_hold_then_the_motors
     first = next(i for i, (_, _, o) in enumerate(outs) if o.K_opt == 0)
     assert outs[first][2].complete  # no hold: motors off at K_opt = 0
     x_td, u_flying, _ = outs[first]
-    P_p, R_p = papers.geometry.pose(MobileRobotModel.step(x_m, u_m, first * papers.dt))
+    _, R_p = papers.geometry.pose(MobileRobotModel.step(x_m, u_m, first * papers.dt))
     a_n_papers = float(R_p[:, 2] @ np.asarray(papers.terms.quad.xdot(x_td, u_flying), dtype=float).ravel()[3:6])
     # measured 6.3 m/s^2 (approaching at 0.03 m/s): each millimetre of clearance error moves the
     # contact onto a steep slope of the speed
