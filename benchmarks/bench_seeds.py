@@ -9,7 +9,8 @@ met every figure of the graph's acceptance (landed, position <= 8 cm, speed rela
 platform <= 0.3 m/s, attitude <= 4 deg, ``min_clearance_m`` >= -5 mm, input bound <= 1), how many
 were judged ``crashed``, the spread of speed and attitude, the marker's loss before touchdown and
 the estimates' clearance error over the last 0.6 s (what decides the touchdown, README "Known
-limitations"). A seed is a fixed noise draw: since sim_plant starts only once every node listens,
+limitations") and how much later than the last plan's the contact came (``contact_after_plan_s``:
+that error over the approach speed; each 10 ms costs about 3 cm/s along paper.yaml's slope). A seed is a fixed noise draw: since sim_plant starts only once every node listens,
 flights of one seed are nearly the same flight, and a setting is judged over many seeds. Each
 flight takes about 15 s of wall time once the solvers are compiled (the first flight of a new
 formulation compiles them: 90 s to 5.5 min). ``--out DIR`` keeps each flight's bag and report
@@ -57,7 +58,8 @@ def row(seed: int, m: dict[str, Any]) -> str:
     return (f"{seed:>5}  {m.get('outcome', '?'):8} {_f(m.get('position_error_m'), '5.1f', 100)} cm "
             f"{_f(m.get('velocity_error_mps'), '5.2f')} m/s {_f(m.get('attitude_error_deg'), '4.1f')} deg  "
             f"marker lost {_f(m.get('marker_lost_before_touchdown_s'), '4.2f')} s  "
-            f"clearance error RMS {_f(e.get('clearance_rms_m'), '4.2f', 100)} cm"
+            f"clearance error RMS {_f(e.get('clearance_rms_m'), '4.2f', 100)} cm  "
+            f"contact {_f(m.get('contact_after_plan_s'), '+4.0f', 1000)} ms"
             f"{'  within' if within(m) else ''}"
             + (f"  ({' '.join(str(m['failure']).split())[:120]})" if m.get("failure") else ""))
 
@@ -68,12 +70,16 @@ def summary(flights: list[tuple[int, dict[str, Any]]]) -> str:
     att = [m["attitude_error_deg"] for m in ms if m.get("attitude_error_deg") is not None]
     lost = [m["marker_lost_before_touchdown_s"] for m in ms if m.get("marker_lost_before_touchdown_s") is not None]
     clr = [m["estimator"]["clearance_rms_m"] for m in ms if (m.get("estimator") or {}).get("clearance_rms_m") is not None]
+    late = [m["contact_after_plan_s"] for m in ms if m.get("contact_after_plan_s") is not None]
     span = lambda v, fmt, s=1.0: "-" if not v else f"{min(v) * s:{fmt}}-{max(v) * s:{fmt}}"  # noqa: E731
     return (f"{sum(within(m) for m in ms)} of {len(ms)} within every figure, "
             f"{sum(m.get('outcome') == 'crashed' for m in ms)} crashed, "
             f"{sum(m.get('outcome') not in ('landed', 'crashed') for m in ms)} neither; speed median "
             f"{_f(statistics.median(speeds) if speeds else None, '.2f')} ({span(speeds, '.2f')}) m/s, attitude "
-            f"{span(att, '.1f')} deg, marker lost {span(lost, '.2f')} s, clearance error RMS {span(clr, '.2f', 100)} cm")
+            f"{span(att, '.1f')} deg, marker lost {span(lost, '.2f')} s, clearance error RMS {span(clr, '.2f', 100)} cm, "
+            "contact after the plan's "
+            + ("-" if not late else f"{1000 * statistics.mean(late):+.0f} ms mean"
+               + (f", {1000 * statistics.stdev(late):.0f} std" if len(late) > 1 else "")))
 
 
 def main(argv: list[str] | None = None) -> int:

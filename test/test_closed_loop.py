@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from uav_landing.control import ControlOutput
+from uav_landing.control import ControlOutput, contact_after_plan
 from uav_landing.params import load_sim_params
 from uav_landing.sim.cli import format_summary, main, plot_flight
 from uav_landing.sim.closed_loop import run
@@ -175,6 +175,9 @@ def test_metrics_of_a_scripted_landing_are_the_hand_computed_ones(model_params, 
     assert m["periods"] == 41
     assert m["marker_in_view_fraction"] == pytest.approx(9 / 41)
     assert m["marker_lost_before_touchdown_s"] == pytest.approx(t_td - 8 * 0.08)
+    # the plan put the contact at its K_opt = 0 period, the cut: it came after the fall
+    assert m["contact_after_plan_s"] == pytest.approx(t_td - t_cut)
+    assert T <= m["contact_after_plan_s"] <= T + step + 1e-9
     assert m["solve_ms"] == {"median": 20.0, "p95": 38.0, "max": 40.0}  # the double reports k ms
     assert m["horizons"] == [5] * 40 + [0]
     assert m["ignored_disturbances"] == []
@@ -191,8 +194,21 @@ def test_input_bound_use_is_the_largest_ratio_of_any_command(model_params, sim_p
     m = run(scenario(duration_s=0.3), model_params, sim_params, ctrl).metrics()
     assert m["input_bound_max"] == pytest.approx(0.1 / u_B[1])  # roll 0.1 of 0.35 beats zdot 0.25 of 1 m/s
     assert m["outcome"] == "timeout" and m["touchdown_time_s"] is None and m["position_error_m"] is None
-    assert m["marker_lost_before_touchdown_s"] is None
+    assert m["marker_lost_before_touchdown_s"] is None and m["contact_after_plan_s"] is None
     json.loads(json.dumps(m))
+
+
+def test_contact_after_plan_is_measured_from_the_first_k_opt_zero_else_the_last_plan():
+    dt = 0.08
+    # no K_opt = 0 yet: the last period's plan put the contact K_opt periods on (0.16 + 0.08)
+    assert contact_after_plan([(0.0, 3), (0.08, 2), (0.16, 1)], 0.25, dt) == pytest.approx(0.01)
+    assert contact_after_plan([(0.0, 3), (0.08, 2), (0.16, 1)], 0.20, dt) == pytest.approx(-0.04)
+    # after K_opt = 0 the touchdown hold's periods say 0 too: the first one is the plan's contact
+    ticks = [(0.0, 2), (0.08, 1), (0.16, 0), (0.24, 0), (0.32, 0)]
+    assert contact_after_plan(ticks, 0.27, dt) == pytest.approx(0.11)
+    # periods after the contact do not count; none before it: nothing to compare with
+    assert contact_after_plan([(0.0, 2), (0.08, 5)], 0.05, dt) == pytest.approx(0.05 - 0.16)
+    assert contact_after_plan([(0.1, 2)], 0.05, dt) is None
 
 
 def test_summary_is_readable(model_params, sim_params):
@@ -206,9 +222,13 @@ def test_summary_is_readable(model_params, sim_params):
     assert "perfect state feedback" in text and "sensor_noise=nominal" in text
     assert f"median 1.5 ms, p95 {m['solve_ms']['p95']:.1f} ms, max 3.0 ms" in text  # of 0, 1, 2, 3 ms
     assert "in view 0% of 5 periods\n" in text
+    # K_opt = 0 at 0.24 s, the crash 0.1 s on (0.34 above, to the physics step)
+    assert f"contact       {m['touchdown_time_s'] - 0.24:+.3f} s later than the last plan's" in text
+    assert m["contact_after_plan_s"] == pytest.approx(0.10, abs=0.005)
     ctrl = Scripted(lambda self, k: (HOVER, 10))
     text = format_summary(run(scenario(duration_s=0.3), model_params, sim_params, ctrl).metrics())
     assert "TIMEOUT" in text and "K_opt         10x4" in text and "position -" in text
+    assert "contact       -\n" in text
 
 
 def test_plot_writes_a_png(model_params, sim_params, tmp_path):

@@ -82,11 +82,13 @@ def _tick_messages(tk: float, dt: float) -> list[tuple[str, object]]:
         K = K_OPT[j]
         out += [("/uav_landing/status", String(data="APPROACH" if K == 10 else "LANDING")),
                 ("/uav_landing/horizon", Int32(data=K))]
+        diag = DiagnosticArray()
+        diag.header.stamp = _stamp(tk)
+        values = [KeyValue(key="K_opt", value=str(K))]
         if j < len(SOLVE_MS):
-            diag = DiagnosticArray()
-            diag.status = [DiagnosticStatus(name="nmpc_controller",
-                                            values=[KeyValue(key="solve_ms", value=str(SOLVE_MS[j]))])]
-            out.append(("/diagnostics", diag))
+            values.append(KeyValue(key="solve_ms", value=str(SOLVE_MS[j])))
+        diag.status = [DiagnosticStatus(name="nmpc_controller", values=values)]
+        out.append(("/diagnostics", diag))
         if tk < T0 + MARKER_LOST - 1e-9:
             pose = PoseStamped()
             pose.header.stamp = _stamp(tk)
@@ -173,6 +175,8 @@ def test_summary_json_is_flight_metrics_of_the_same_log_exactly(tmp_path, landed
     # seen by the periods of 0.64 and 0.72 s
     assert expected["marker_in_view_fraction"] == pytest.approx(10 / 12)
     assert expected["marker_lost_before_touchdown_s"] == pytest.approx(FLIGHT - 0.72)
+    # the last period (0.88 s, K_opt 1) put the contact at 0.96 s: on time
+    assert expected["contact_after_plan_s"] == pytest.approx(FLIGHT - (0.88 + K_OPT[-1] * 0.08), abs=1e-9)
     assert expected["estimator"]["odom_offset_m"] == pytest.approx(ODOM)
     assert expected["estimator"]["quad_position_rms_m"] == pytest.approx(0.0, abs=1e-9)
     assert expected["estimator"]["platform_position_rms_m"] == pytest.approx(0.0, abs=1e-9)

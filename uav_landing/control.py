@@ -11,13 +11,30 @@ ahead (``mpc.horizon.command_latency_s``) instead.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Iterable, Protocol
 
 import numpy as np
 
 # The status of the periods after K_opt = 0 in which the last command keeps flying before the
 # motors stop (mpc.horizon.touchdown_hold_s): a contact later than estimated comes under power.
 TOUCHDOWN = "touchdown"
+
+
+def contact_after_plan(ticks: Iterable[tuple[float, int]], t_contact: float, dt: float) -> float | None:
+    """How much later [s] the contact came than the last plan before it had put it (-: earlier).
+
+    ``ticks`` are the control periods' (start time, K_opt) in time order, on the clock of
+    ``t_contact``. The plan's contact is its first K_opt = 0 period (the touchdown hold's come
+    after it), else the last period before the contact plus K_opt periods. None without a period
+    before the contact. Through the graph this is what the clearance estimate's error becomes: on
+    a 31.5 deg platform every 10 ms of it costs about 3 cm/s along the slope (README, "Known
+    limitations").
+    """
+    before = [(float(t), int(K)) for t, K in ticks if t <= t_contact + 1e-9]
+    if not before:
+        return None
+    planned = next((t for t, K in before if K == 0), before[-1][0] + before[-1][1] * dt)
+    return float(t_contact - planned)
 
 
 @dataclass

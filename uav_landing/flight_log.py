@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from uav_landing.control import contact_after_plan
 from uav_landing.nodes.common import FLYING, rotation_of, stamp_s
 
 TOPICS: dict[str, str] = {
@@ -69,6 +70,8 @@ class FlightLog:
         self.status: list[tuple[float, str]] = []
         """(plant time when received, state) of /uav_landing/status."""
         self.solve_ms: list[float] = []
+        self.plan_ticks: list[tuple[float, int]] = []
+        """(stamp, K_opt) of /diagnostics while flying: the controller's periods."""
         self.markers: list[float] = []
         self.outcome: dict[str, Any] | None = None
         self.state = "IDLE"
@@ -108,7 +111,12 @@ class FlightLog:
             return
         for st in m.status:
             for kv in st.values:
-                if kv.key == "solve_ms":
+                if kv.key == "K_opt":
+                    try:
+                        self.plan_ticks.append((stamp_s(m.header.stamp), int(kv.value)))
+                    except ValueError:
+                        continue
+                elif kv.key == "solve_ms":
                     try:
                         v = float(kv.value)
                     except ValueError:
@@ -238,6 +246,8 @@ def flight_metrics(log: FlightLog, model_params: Any, scenario_name: str,
         "marker_in_view_fraction": float(len(seen) / periods) if periods else 0.0,
         "marker_lost_before_touchdown_s": (float(t_end - max(seen)) if touched and seen and t_end is not None
                                            else None),
+        "contact_after_plan_s": (contact_after_plan(log.plan_ticks, t_end, dt)
+                                 if touched and t_end is not None else None),
         "solve_ms": {"median": float(np.median(s)), "p95": float(np.percentile(s, 95)),
                      "max": float(np.max(s))} if len(s) else None,
         "horizons": list(log.horizons),

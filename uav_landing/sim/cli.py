@@ -80,6 +80,8 @@ def format_summary(metrics: dict[str, Any]) -> str:
         f"marker        in view {m['marker_in_view_fraction']:.0%} of {m['periods']} periods"
         + ("" if m["marker_lost_before_touchdown_s"] is None else
            f", lost {m['marker_lost_before_touchdown_s']:.2f} s before touchdown"),
+        "contact       " + ("-" if m.get("contact_after_plan_s") is None else
+                            f"{m['contact_after_plan_s']:+.3f} s later than the last plan's (-: earlier)"),
         "solve time    " + ("-" if s is None else
                             f"median {s['median']:.1f} ms, p95 {s['p95']:.1f} ms, max {s['max']:.1f} ms"),
         f"K_opt         {_run_lengths(m['horizons'])}",

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from uav_landing.control import LandingController
+from uav_landing.control import LandingController, contact_after_plan
 from uav_landing.geometry import R_to_euler, euler_to_R, rotation_angle
 from uav_landing.models import CameraModel, PlatformGeometry
 from uav_landing.params import ModelParams, SimParams
@@ -117,6 +117,8 @@ class FlightResult:
             "input_bound_max": float(np.max(np.abs(p.u_q[called]) / u_B)) if called.any() else None,
             "marker_in_view_fraction": float(len(seen) / len(p.t)),
             "marker_lost_before_touchdown_s": float(o.time_s - p.t[seen[-1]]) if touched and len(seen) else None,
+            "contact_after_plan_s": (contact_after_plan(zip(p.t[called], p.K_opt[called]), o.time_s, mp.dt)
+                                     if touched else None),
             "solve_ms": {"median": float(np.median(solve)), "p95": float(np.percentile(solve, 95)),
                          "max": float(np.max(solve))} if len(solve) else None,
             "horizons": [int(k) for k in p.K_opt[called]],
