@@ -10,8 +10,9 @@ platform <= 0.3 m/s, attitude <= 4 deg, ``min_clearance_m`` >= -5 mm, input boun
 were judged ``crashed``, the spread of speed and attitude, the marker's loss before touchdown and
 the estimates' clearance error over the last 0.6 s (what decides the touchdown, README "Known
 limitations") and how much later than the last plan's the contact came (``contact_after_plan_s``:
-that error over the approach speed; each 10 ms costs about 3 cm/s along paper.yaml's slope). A seed is a fixed noise draw: since sim_plant starts only once every node listens,
-flights of one seed are nearly the same flight, and a setting is judged over many seeds. Each
+that error over the approach speed; each 10 ms costs about 3 cm/s along paper.yaml's slope). A
+seed is a fixed noise draw: since sim_plant starts only once every node listens, flights of one
+seed are nearly the same flight, and a setting is judged over many seeds. Each
 flight takes about 15 s of wall time once the solvers are compiled (the first flight of a new
 formulation compiles them: 90 s to 5.5 min). ``--out DIR`` keeps each flight's bag and report
 under DIR/sN-K; without it nothing is recorded.

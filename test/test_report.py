@@ -182,6 +182,27 @@ def test_summary_json_is_flight_metrics_of_the_same_log_exactly(tmp_path, landed
     assert expected["estimator"]["platform_position_rms_m"] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_the_plan_ticks_are_the_flying_periods_that_planned(model_params):
+    """contact_after_plan_s reads /diagnostics' K_opt at its stamp; a period that hovered on stale
+    estimates repeats the last K_opt without planning, and one that is not flying has none."""
+    log = FlightLog()
+
+    def diag(t, **values):
+        d = DiagnosticArray()
+        d.header.stamp = _stamp(t)
+        d.status = [DiagnosticStatus(name="nmpc_controller",
+                                     values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
+        return d
+
+    log.feed("/diagnostics", diag(0.9, K_opt=5, stale_reason=""))  # IDLE: not a flight's period
+    log.feed("/uav_landing/status", String(data="LANDING"))
+    log.feed("/diagnostics", diag(1.0, K_opt=3, stale_reason=""))
+    log.feed("/diagnostics", diag(1.08, K_opt=3, stale_reason="quad_state 0.50 s old"))
+    log.feed("/diagnostics", diag(1.16, K_opt="", stale_reason=""))  # no K_opt yet: dropped
+    log.feed("/diagnostics", diag(1.24, K_opt=2))
+    assert log.plan_ticks == [(1.0, 3), (1.24, 2)]
+
+
 def test_an_estimate_before_the_filters_first_altitude_does_not_set_the_odom_offset(model_params):
     # On a slow machine quad_estimator can start after the scenario's start: its first estimates
     # say height 0 with a std of 1 m until the first altitude is fused (a CI run aligned on one

@@ -110,13 +110,15 @@ class FlightLog:
         if self.state not in FLYING:
             return
         for st in m.status:
+            values = {kv.key: kv.value for kv in st.values}
+            # a period that hovered on stale estimates repeats the last K_opt: no plan of its own
+            if "K_opt" in values and not values.get("stale_reason"):
+                try:
+                    self.plan_ticks.append((stamp_s(m.header.stamp), int(values["K_opt"])))
+                except ValueError:
+                    pass
             for kv in st.values:
-                if kv.key == "K_opt":
-                    try:
-                        self.plan_ticks.append((stamp_s(m.header.stamp), int(kv.value)))
-                    except ValueError:
-                        continue
-                elif kv.key == "solve_ms":
+                if kv.key == "solve_ms":
                     try:
                         v = float(kv.value)
                     except ValueError:
