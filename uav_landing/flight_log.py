@@ -117,14 +117,12 @@ class FlightLog:
                     self.plan_ticks.append((stamp_s(m.header.stamp), int(values["K_opt"])))
                 except ValueError:
                     pass
-            for kv in st.values:
-                if kv.key == "solve_ms":
-                    try:
-                        v = float(kv.value)
-                    except ValueError:
-                        continue
-                    if math.isfinite(v):
-                        self.solve_ms.append(v)
+            try:
+                v = float(values.get("solve_ms", "nan"))
+            except ValueError:
+                continue
+            if math.isfinite(v):
+                self.solve_ms.append(v)
 
     def _on_outcome(self, m) -> None:
         try:
