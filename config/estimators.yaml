@@ -11,10 +11,12 @@ quad_estimator:
         alpha: 1.0
         beta: 2.0
         kappa: 0.0
-      # One IMU period (5-10 ms) plus DDS jitter (< 2 ms, DESIGN.md section 2), doubled: an
-      # altitude or velocity message overtaken by an IMU message is still fused. At 1 m/s it
-      # shifts the measurement by at most 2 cm.
+      # Late messages are fused at their stamps within replay_window_s; this is only how far
+      # before the oldest state the filter can go back to (its start, the window's edge) one is
+      # still fused, at that state: one IMU period plus DDS jitter, doubled (2 cm at 1 m/s).
       late_tolerance_s: 0.02
+      # Navdata arrives 25-65 ms after capture and out of step between its streams: 0.3 s covers it 4 times over.
+      replay_window_s: 0.3
       # The attitude loop's natural frequency is 6.3 rad/s; RK2 steps of 10 ms keep the
       # prediction through a long dropout as accurate as at the IMU rate.
       max_step_s: 0.01
@@ -68,11 +70,12 @@ platform_estimator:
         alpha: 1.0
         beta: 2.0
         kappa: 0.0
-      # Marker poses come from one camera, in order; only a caller that predicts the filter
-      # ahead of them (instead of asking robot_state(t) / platform_state(t), which predict
-      # without moving it) would see them late. 20 ms, as for the quadrotor: at the robot's
-      # 0.3 m/s, 6 mm.
+      # As for the quadrotor: how far before the oldest state the filter can go back to (its
+      # start, the replay window's edge) a pose or range is still fused, at that state; at the
+      # robot's 0.3 m/s, 6 mm.
       late_tolerance_s: 0.02
+      # Camera frames arrive 100-150 ms after capture, after ranges up to 0.1 s newer: 0.3 s covers both twice over.
+      replay_window_s: 0.3
       # Wheel slip on the Pioneer: a few cm per second.
       process_noise_position: 0.02
       # The ground's roll and pitch change slowly (entering a ramp); the yaw follows omega.

@@ -193,7 +193,8 @@ def test_nan_and_stale_marker_poses_are_dropped_and_counted(setup, params):
     x, P = ukf.state, ukf.covariance
     assert not ukf.update_marker(0.6, P_pc * np.nan, R_cp, x_q)
     assert not ukf.update_marker(0.6, P_pc, R_cp, x_q, np.full((12, 12), np.inf))
-    assert not ukf.update_marker(0.5 - params.late_tolerance_s - 0.01, P_pc, R_cp, x_q)
+    # older than the replay window (and the tolerance beyond it)
+    assert not ukf.update_marker(0.5 - params.replay_window_s - params.late_tolerance_s - 0.01, P_pc, R_cp, x_q)
     assert not ukf.update_marker(math.inf, P_pc, R_cp, x_q)
     np.testing.assert_array_equal(ukf.state, x)
     np.testing.assert_array_equal(ukf.covariance, P)
@@ -556,3 +557,65 @@ def test_a_filter_that_gates_every_pose_for_the_reset_time_starts_again(setup, p
     e, s = outputs(ukf, x_m, geometry, 2.0)
     assert np.all(np.abs(e[8:11]) < 0.03), e[8:11]  # the platform within 3 cm
     assert np.all(np.abs(e) <= 3.0 * s), dict(zip(NAMES, (e / s).round(1)))
+
+
+def _seen_then_blind(geometry, camera, params, t_seen=2.0, t_end=3.0):
+    """(kind, t, args) in stamp order: marker poses at 30 Hz up to t_seen, altimeter ranges to the
+    ground at 25 Hz (between the frames) up to t_end, each with UKF 1's estimate at its stamp; the
+    robot on the slope driving u_m, the quadrotor behind it as in :func:`quad_pose`."""
+    rng = np.random.default_rng(12)
+    stamps = [("marker", k * DT) for k in range(1, round(t_seen / DT) + 1)]
+    stamps += [("range", 0.013 + 0.04 * j) for j in range(round((t_end - 0.013) / 0.04) + 1)]
+    stamps.sort(key=lambda e: e[1])
+    x_m, t_prev = _robot_on_slope(), 0.0
+    events = []
+    for kind, t in stamps:
+        x_m = MobileRobotModel.step(x_m, u_m(t_prev), t - t_prev)
+        t_prev = t
+        x_q = quad_pose(x_m, geometry, t)
+        x_q_est = x_q.copy()
+        x_q_est[6:9] += QUAD_ATTITUDE_STD * rng.standard_normal(3)
+        if kind == "marker":
+            P_q = np.zeros((12, 12))
+            P_q[0:3, 0:3] = np.eye(3) * 1e-4
+            P_q[6:9, 6:9] = np.diag(QUAD_ATTITUDE_STD ** 2)
+            events.append((kind, t, (*marker(camera, geometry, x_q, x_m, params, rng), x_q_est, P_q)))
+        else:
+            events.append((kind, t, (_ground_range(x_m, x_q[0:3]) + rng.normal(0.0, 0.02), x_q_est)))
+    return events
+
+
+def test_late_marker_poses_are_fused_at_their_stamps(setup, params, model_params):
+    """Camera frames reach the filter 120 ms after ranges of the same instant: each marker pose
+    comes after ranges up to 0.12 s newer. The filter ends where the same stream in stamp order
+    takes it, to 1e-9, and counts as it does: a range fused on arrival that a late marker pose
+    then puts within RANGE_AFTER_MARKER_S of the marker moves from ``range_ground`` to
+    ``range.marker_in_view``."""
+    geometry, camera = setup
+    events = _seen_then_blind(geometry, camera, params)
+    latency = {"marker": 0.15, "range": 0.03}
+    arrival = [t + latency[kind] for kind, t, _ in events]
+    delivered = sorted(range(len(events)), key=lambda i: (arrival[i], i))
+    late = sum(events[i][1] < max(events[j][1] for j in delivered[:n]) for n, i in enumerate(delivered) if n)
+    assert late >= 55  # nearly every marker pose
+    s0 = np.concatenate([_robot_on_slope()[[0, 1, 2, 6, 7, 8]], u_m(0.0)])
+    size = model_params.platform.size_m
+    ref, ukf = (PlatformUKF(geometry, camera, params, s0, t0=0.0, platform_size=size) for _ in range(2))
+
+    def feed(f, kind, t, args):
+        return f.update_marker(t, *args) if kind == "marker" else f.update_range(t, *args)
+
+    for kind, t, args in events:
+        feed(ref, kind, t, args)
+    returned = [feed(ukf, *events[i]) for i in delivered]
+    fused_on_arrival = sum(ok for ok, i in zip(returned, delivered) if events[i][0] == "range")
+    assert ukf.t == ref.t == events[-1][1]
+    np.testing.assert_allclose(ukf.state, ref.state, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ukf.covariance, ref.covariance, rtol=1e-9, atol=1e-12)
+    assert ukf.accepted == ref.accepted and ukf.dropped == ref.dropped
+    # every pose fused; the blind second's ranges too; each range counted once, under its last verdict
+    n_ranges = sum(kind == "range" for kind, _, _ in events)
+    assert ukf.accepted["marker"] == 60 and ukf.accepted["range_ground"] >= 20
+    assert ukf.accepted["range_ground"] + ukf.dropped["range.marker_in_view"] == n_ranges
+    assert fused_on_arrival > ukf.accepted["range_ground"]
+    assert ukf.last_marker_t == ref.last_marker_t == 2.0

@@ -1,4 +1,5 @@
-"""UKF 1 on the simulated plant's sensor stream: convergence, 3-sigma consistency, dropouts, bad messages.
+"""UKF 1 on the simulated plant's sensor stream: convergence, 3-sigma consistency, dropouts, bad messages,
+late messages and commands.
 
 The stream: the mismatched plant (sim.yaml: heavier, draggier, other gains) with gusts, over
 8 deg sloped ground, flown through a sequence of roll, pitch, climb and yaw-rate commands for
@@ -189,22 +190,22 @@ def test_a_one_second_dropout_predicts_with_growing_covariance(flight, model_par
     assert S[-1, 3] < 0.1
 
 
-def test_nan_stale_and_out_of_order_messages_are_dropped_counted_and_leave_no_trace(model_params, params):
+def test_nan_and_stale_messages_are_dropped_counted_and_leave_no_trace(model_params, params):
     model = QuadrotorModel.from_params(model_params)
     x0 = model.hover_state((0.0, 0.0, 1.0))
     R0, w0 = np.eye(3), np.zeros(3)
-    good, bad = QuadUKF(model, params, x0), QuadUKF(model, params, x0)
-    for f in (good, bad):
+    good, bad, in_order = (QuadUKF(model, params, x0) for _ in range(3))
+    for f in (good, bad, in_order):
         f.set_command(0.0, [0.1, 0.0, 0.0, 0.0])
         f.update_imu(0.01, R0, w0)
         f.update_altitude(0.01, 1.0)
-    tol = params.late_tolerance_s
+    tol, window = params.late_tolerance_s, params.replay_window_s
     # what `bad` also receives, none of which may change it or raise
     assert not bad.update_imu(0.02, R0, [np.nan, 0.0, 0.0])
     assert not bad.update_velocity(0.02, [0.0, np.inf, 0.0])
     assert not bad.update_altitude(math.nan, 1.0)
-    assert not bad.update_altitude(0.01 - tol - 1e-3, 1.0)  # older than the tolerance
-    assert not bad.set_command(-0.5, [0.5, 0.0, 0.0, 0.0])  # older than the command in force
+    assert not bad.update_altitude(-tol - 1e-3, 1.0)  # before the filter's start, by more than the tolerance
+    assert not bad.set_command(-0.5, [0.5, 0.0, 0.0, 0.0])  # before the start, and older than the window
     assert not bad.set_command(0.02, [np.nan] * 4)
     assert not bad.update_altitude(0.01, 1.0, surface=((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)))  # a vertical "floor"
     bad.predict(0.0)  # backwards: a no-op
@@ -212,12 +213,23 @@ def test_nan_stale_and_out_of_order_messages_are_dropped_counted_and_leave_no_tr
     np.testing.assert_array_equal(bad.covariance, good.covariance)
     assert bad.dropped == {"imu.nan": 1, "velocity.nan": 1, "altitude.nan": 1, "altitude.stale": 1,
                            "command.stale": 1, "command.nan": 1, "altitude.rejected": 1}
-    # a message late by less than the tolerance is fused, as if taken now
-    for f in (good, bad):
+    # a late message is fused at its own stamp: the state of a filter that got it in order
+    in_order.update_velocity(0.04, np.zeros(3))
+    for f in (good, bad, in_order):
         f.update_imu(0.05, R0, w0)
-    assert bad.update_velocity(0.05 - tol / 2, np.zeros(3))
-    assert bad.t == 0.05 and bad.accepted["velocity"] == 1
+    assert bad.update_velocity(0.04, np.zeros(3))
+    assert bad.t == 0.05 and bad.accepted["velocity"] == 1 and bad.accepted["imu"] == 2
+    np.testing.assert_allclose(bad.state, in_order.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(bad.covariance, in_order.covariance, rtol=0, atol=1e-15)
     assert np.trace(bad.covariance[3:6, 3:6]) < np.trace(good.covariance[3:6, 3:6])
+    # one older than the window is dropped
+    for f in (good, bad):
+        f.update_imu(0.5, R0, w0)
+    x, P = bad.state, bad.covariance
+    assert not bad.update_velocity(0.5 - window - tol - 1e-3, np.zeros(3))
+    assert bad.dropped["velocity.stale"] == 1
+    np.testing.assert_array_equal(bad.state, x)
+    np.testing.assert_array_equal(bad.covariance, P)
 
 
 def test_angle_means_and_residuals_take_the_short_way_round():
@@ -251,3 +263,89 @@ def test_a_range_to_something_else_than_the_ground_is_gated_out(flight, model_pa
     fresh = QuadUKF(QuadrotorModel.from_params(model_params), params, x, t0=t)  # P0: 1 m in z
     assert fresh.update_altitude(t, h - 0.4, surface=(np.zeros(3), n_ground))
     assert fresh.state[2] < x[2] - 0.3
+
+
+def _feed(ukf, events, n_ground):
+    """Apply (kind, t, payload) events to a QuadUKF as the node does; the return values."""
+    out = []
+    for kind, t, r in events:
+        if kind == "command":
+            out.append(ukf.set_command(t, r))
+        elif isinstance(r, ImuReading):
+            out.append(ukf.update_imu(t, r.R, r.omega, r.specific_force))
+        elif isinstance(r, AltitudeReading):
+            out.append(ukf.update_altitude(t, r.range_m, surface=(np.zeros(3), n_ground)))
+        else:
+            out.append(ukf.update_velocity(t, r.v_body))
+    return out
+
+
+# after capture: navdata 25-65 ms, the velocity 40 ms behind the IMU; the applied command 50 ms
+LATENCY = {ImuReading: 0.025, AltitudeReading: 0.035, VelocityReading: 0.065, "command": 0.075}
+
+
+def test_late_measurements_and_commands_are_fused_at_their_stamps(flight, model_params, params):
+    """The flight's stream delivered with each stream's latency (velocity 40 ms behind the IMU,
+    commands 50 ms): the filter ends where the same stream in stamp order takes it, to 1e-9, with
+    every message counted once."""
+    events, truth, n_ground = flight
+    arrival = [t + LATENCY["command" if kind == "command" else type(r)] for kind, t, r in events]
+    delivered = [events[i] for i in sorted(range(len(events)), key=lambda i: (arrival[i], i))]
+    # equal stamps in arrival order, as the filter orders them
+    stamp_order = [events[i] for i in sorted(range(len(events)), key=lambda i: (events[i][1], arrival[i], i))]
+    newest, late = -math.inf, 0
+    for _, t, _ in delivered:
+        late += t < newest
+        newest = max(newest, t)
+    assert late > 150  # every velocity and command, a fifth of the altitudes
+    x0 = truth[min(truth)] + GUESS_ERROR
+    model = QuadrotorModel.from_params(model_params)
+    ref, ukf = QuadUKF(model, params, x0, t0=0.0), QuadUKF(model, params, x0, t0=0.0)
+    assert all(_feed(ref, stamp_order, n_ground))
+    assert all(_feed(ukf, delivered, n_ground))
+    assert ukf.t == ref.t == max(t for _, t, _ in events)
+    np.testing.assert_allclose(ukf.state, ref.state, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ukf.covariance, ref.covariance, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(ukf.u_q, ref.u_q)
+    # each message counted once, however many replays went over it
+    counts = {"imu": sum(isinstance(r, ImuReading) for k, _, r in events if k == "reading"),
+              "altitude": sum(isinstance(r, AltitudeReading) for k, _, r in events if k == "reading"),
+              "velocity": sum(isinstance(r, VelocityReading) for k, _, r in events if k == "reading"),
+              "command": sum(k == "command" for k, _, _ in events)}
+    assert ukf.accepted == ref.accepted == counts
+    assert ukf.dropped == ref.dropped == {}
+
+
+def test_a_late_command_acts_from_its_stamp(model_params, params):
+    """Two commands that arrive 0.1-0.2 s late, the newer one first: the filter ends as one that got
+    them in stamp order, under the newer one; without them it would be elsewhere."""
+    model = QuadrotorModel.from_params(model_params)
+    x0 = model.hover_state((0.0, 0.0, 1.0))
+    commands = [(0.205, np.array([0.2, 0.3, 0.0, 0.0])), (0.305, np.array([0.0, -0.2, 0.1, 0.5]))]
+    imu = [(0.01 * k, np.eye(3), np.zeros(3)) for k in range(1, 61)]
+    in_order, late, without = (QuadUKF(model, params, x0) for _ in range(3))
+    pending = list(commands)
+    for t, R, w in imu:
+        while pending and pending[0][0] <= t:
+            assert in_order.set_command(*pending.pop(0))
+        for f in (in_order, late, without):
+            assert f.update_imu(t, R, w)
+        if t == 0.4:  # the newer one first, then the older one
+            assert late.set_command(*commands[1]) and late.set_command(*commands[0])
+    assert late.t == in_order.t == 0.6
+    np.testing.assert_allclose(late.state, in_order.state, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(late.covariance, in_order.covariance, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(late.u_q, commands[1][1])
+    assert late.t_command == 0.305 and late.accepted == in_order.accepted == {"imu": 60, "command": 2}
+    assert np.max(np.abs(late.state - without.state)) > 0.01
+
+
+def test_a_measurement_just_before_the_start_is_fused_at_the_start(model_params, params):
+    model = QuadrotorModel.from_params(model_params)
+    x0 = model.hover_state((0.0, 0.0, 1.0))
+    ukf = QuadUKF(model, params, x0, t0=1.0)
+    assert ukf.update_imu(1.01, np.eye(3), np.zeros(3))
+    assert ukf.update_altitude(1.0 - params.late_tolerance_s / 2, 1.05)
+    assert not ukf.update_altitude(1.0 - 2.0 * params.late_tolerance_s, 1.05)
+    assert ukf.t == 1.01 and ukf.accepted["altitude"] == 1 and ukf.dropped == {"altitude.stale": 1}
+    assert ukf.state[2] > 1.0

@@ -292,7 +292,7 @@ class QuadEstimatorParams:
     """UKF 1: the quadrotor's 12 states from IMU, altitude and optical-flow velocity."""
 
     sigma_points: SigmaPointParams = spec("-", desc="sigma point scaling")
-    late_tolerance_s: float = spec("s", 0.0, 1.0, "a measurement at most this much older than the filter is fused as if taken now; older ones are dropped")
+    late_tolerance_s: float = spec("s", 0.0, 1.0, "a measurement or command at most this much older than the oldest state the filter can go back to (its start, the replay window's edge) is fused at that state as if taken then; older ones are dropped as stale")
     max_step_s: float = spec("s", 1e-4, 0.1, "longest integration step of the prediction (longer gaps are split)")
     process_noise_position: tuple[float, ...] = spec("m/sqrt(s)", 0.0, 10.0, "white-noise density on P_q, x y z", length=3)
     process_noise_velocity: tuple[float, ...] = spec("m/s/sqrt(s)", 0.0, 10.0, "white-noise density on V_q, x y z, while the model's commanded thrust and drag drive it", length=3)
@@ -308,6 +308,7 @@ class QuadEstimatorParams:
     altitude_gate_reset_s: float = spec("s", 0.1, 60.0, "after this long with every range gated out, the filter trusts the ranges again (its height had drifted, not the surface)")
     velocity_std_mps: tuple[float, ...] = spec("m/s", 1e-4, 2.0, "std of the body-frame velocity, x y z", length=3)
     initial_std: tuple[float, ...] = spec("SI", 1e-6, 100.0, "initial std of x_q: m (3), m/s (3), rad (3), rad/s (3)", length=12)
+    replay_window_s: float = spec("s", 0.0, 2.0, "how far back a late measurement is still fused at its own stamp; older ones are dropped as stale", default=0.3)
 
 
 @dataclass(frozen=True)
@@ -315,7 +316,7 @@ class PlatformEstimatorParams:
     """UKF 2: the mobile robot's pose and inputs u_m = [v, omega] from the marker pose."""
 
     sigma_points: SigmaPointParams = spec("-", desc="sigma point scaling")
-    late_tolerance_s: float = spec("s", 0.0, 1.0, "a marker pose at most this much older than the filter is fused as if taken now; older ones are dropped")
+    late_tolerance_s: float = spec("s", 0.0, 1.0, "a marker pose or range at most this much older than the oldest state the filter can go back to (its start, the replay window's edge) is fused at that state as if taken then; older ones are dropped as stale")
     process_noise_position: float = spec("m/sqrt(s)", 0.0, 10.0, "white-noise density on P_m (wheel slip)")
     process_noise_attitude: tuple[float, ...] = spec("rad/sqrt(s)", 0.0, 10.0, "white-noise density on the robot's roll, pitch, yaw", length=3)
     process_noise_speed: float = spec("m/s/sqrt(s)", 0.0, 10.0, "random walk of v")
@@ -329,6 +330,7 @@ class PlatformEstimatorParams:
     altitude_ground_gate_sigma: float = spec("-", 0.0, 100.0, "where the platform is not under the drone, a range within this many sigma of the predicted height above the ground the robot stands on is fused as that (0: ranges off the platform are not fused)", default=0.0)
     marker_gate_chi2: float = spec("-", 0.0, 1e6, "a marker pose whose innovation has a squared Mahalanobis distance above this is not fused (a mirrored IPPE pose, a misdetection; 0: every pose is fused)", default=50.0)
     marker_gate_reset_s: float = spec("s", 0.0, 60.0, "after this long with nothing but gated marker poses the filter is wrong, not the poses: it restarts from the next one (0: at the first gated pose)", default=0.5)
+    replay_window_s: float = spec("s", 0.0, 2.0, "how far back a late measurement is still fused at its own stamp; older ones are dropped as stale", default=0.3)
 
 
 # --------------------------------------------------------------------------------------

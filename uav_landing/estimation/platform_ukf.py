@@ -53,9 +53,10 @@ from uav_landing.ops import BufferedCall
 from uav_landing.params import PlatformEstimatorParams
 
 EULER_IDX = (3, 4, 5)
-# Ranges are fused only this long after the last marker pose's stamp: a range advances the
-# filter's clock, and a marker pose (which arrives tens of ms after its image stamp) older than
-# late_tolerance_s behind it would then be dropped. Over the platform the marker is out of view.
+# Ranges are fused only from this long after the last marker pose's stamp on: over the platform,
+# in the blind approach they are there for, the marker is out of view. The check is made at the
+# range's stamp: a marker pose that arrives after newer ranges (its image's latency) drops those
+# within this of it when the history is replayed.
 RANGE_AFTER_MARKER_S = 0.1
 
 
@@ -159,6 +160,8 @@ class _SigmaFunctions:
 class PlatformUKF(TimedUKF):
     """The robot carrying the platform, seen through the marker (module docstring)."""
 
+    _replayed = ("P_q_position", "last_marker_t", "last_marker_d2", "_gated_since")
+
     def __init__(self, geometry: PlatformGeometry, camera: CameraModel, params: PlatformEstimatorParams,
                  s0: Any, t0: float = 0.0, P0: Any = None, platform_size: Any = None):
         """``platform_size`` [l, w] (m): without it, altimeter ranges are not fused."""
@@ -169,7 +172,8 @@ class PlatformUKF(TimedUKF):
         p = params
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
         super().__init__(lambda sigmas, dt: self._batch.process(sigmas, dt), s0, P0, t0,
-                         self._process_noise(p), p.sigma_points, EULER_IDX, p.late_tolerance_s)
+                         self._process_noise(p), p.sigma_points, EULER_IDX, p.late_tolerance_s,
+                         p.replay_window_s)
         self.retune(p)
         sp = p.sigma_points
         self._attitude_points = MerweScaledSigmaPoints(3, sp.alpha, sp.beta, sp.kappa)
@@ -189,7 +193,8 @@ class PlatformUKF(TimedUKF):
                                [p.process_noise_speed, p.process_noise_turn_rate]])
 
     def retune(self, params: PlatformEstimatorParams) -> None:
-        """New noise and tolerance from the next predict or update on, keeping the state.
+        """New noise, tolerance and replay window from the next predict or update on, keeping the
+        state (a replay applies them to the kept events too).
 
         The sigma-point scaling is built in (a change is refused: ValueError); the initial
         std only matters at a start.
@@ -197,7 +202,7 @@ class PlatformUKF(TimedUKF):
         if params.sigma_points != self.params.sigma_points:
             raise ValueError("ukf.sigma_points cannot change while the filter runs")
         self.params = p = params
-        self.set_process_noise(self._process_noise(p), p.late_tolerance_s)
+        self.set_process_noise(self._process_noise(p), p.late_tolerance_s, p.replay_window_s)
         std = np.concatenate([p.marker_position_std_m, [p.marker_rotation_std_rad] * 3])
         self._R_marker = np.diag(std ** 2)
 
@@ -221,14 +226,18 @@ class PlatformUKF(TimedUKF):
         by default the configured stds. False: dropped (counted in ``dropped``), including a pose the
         gate keeps out (:meth:`_gate`).
         """
+        P_pc, R_cp, x_q = (np.array(v, dtype=float) for v in (P_pc, R_cp, x_q))
+        P_q, R_marker = (None if v is None else np.array(v, dtype=float) for v in (P_q, R_marker))
+        values = (P_pc, R_cp, x_q) + tuple(v for v in (P_q, R_marker) if v is not None)
+        return self._event("marker", t, values, "_marker", t, P_pc, R_cp, x_q, P_q, R_marker)
+
+    def _marker(self, t: float, P_pc: np.ndarray, R_cp: np.ndarray, x_q: np.ndarray, P_q: np.ndarray | None,
+                R_marker: np.ndarray | None) -> bool:
         return self._update_marker(t, P_pc, R_cp, x_q, P_q, R_marker, self.params.marker_gate_chi2 > 0.0)
 
-    def _update_marker(self, t: float, P_pc: Any, R_cp: Any, x_q: Any, P_q: Any, R_marker: Any,
-                       gate: bool) -> bool:
-        values = (P_pc, R_cp, x_q) + tuple(v for v in (P_q, R_marker) if v is not None)
-        if not self._accept("marker", t, *values):
-            return False
-        x_q = np.asarray(x_q, dtype=float)
+    def _update_marker(self, t: float, P_pc: np.ndarray, R_cp: np.ndarray, x_q: np.ndarray,
+                       P_q: np.ndarray | None, R_marker: np.ndarray | None, gate: bool) -> bool:
+        self._advance(t)
         R_ref = self.marker_pose(self.ukf.x, x_q)[1]
 
         def hx_point(s: np.ndarray, x_q: np.ndarray) -> np.ndarray:
@@ -244,9 +253,8 @@ class PlatformUKF(TimedUKF):
         def hx(sigmas: np.ndarray) -> np.ndarray:
             return checked(self._batch.marker(sigmas, x_q, R_ref), lambda i: hx_point(sigmas[i], x_q))
 
-        R = self._R_marker if R_marker is None else np.asarray(R_marker, dtype=float)
+        R = self._R_marker if R_marker is None else R_marker
         if P_q is not None:
-            P_q = np.asarray(P_q, dtype=float)
             att = self._attitude_points
             X_q = np.tile(x_q, (att.num_sigmas(), 1))
             X_q[:, 6:9] = att.sigma_points(x_q[6:9], P_q[6:9, 6:9])
@@ -254,7 +262,7 @@ class PlatformUKF(TimedUKF):
                         lambda i: hx_point(self.ukf.x, X_q[i]))
             # the quadrotor's attitude error, carried through the measurement at the filter's mean
             R = R + unscented_transform_rows(Z, att.Wm, att.Wc)[1]
-        z = np.concatenate([np.asarray(P_pc, dtype=float), _log(R_ref.T @ np.asarray(R_cp, dtype=float))])
+        z = np.concatenate([P_pc, _log(R_ref.T @ R_cp)])
         Z = hx(self.ukf.sigmas_f)
         if gate:
             verdict = self._gate(t, z, Z, R)
@@ -324,18 +332,25 @@ class PlatformUKF(TimedUKF):
         to its z), gated by that: a range to the robot's body or the platform's edge is far shorter.
         Returns False (counted in ``dropped`` as ``range.off_platform``, ``range.gated``,
         ``range.ground_gated`` or ``range.marker_in_view``) for a range that is neither, or one
-        within RANGE_AFTER_MARKER_S of the last marker pose. Fused ones count in ``accepted`` as
-        ``range`` (platform) or ``range_ground``.
+        within RANGE_AFTER_MARKER_S after the last marker pose stamped before it. Fused ones count
+        in ``accepted`` as ``range`` (platform) or ``range_ground``.
         """
-        p = self.params
-        if p.altitude_gate_sigma <= 0.0 or self.half_size is None:
+        if self.params.altitude_gate_sigma <= 0.0 or self.half_size is None:
             return False
-        if np.isfinite(t) and t < self.last_marker_t + RANGE_AFTER_MARKER_S:
+        x_q = np.array(x_q, dtype=float)
+        return self._event("range", t, (range_m, x_q), "_range", t, range_m, x_q)
+
+    def _range(self, t: float, range_m: float, x_q: np.ndarray) -> bool:
+        # first, whatever becomes of the range: the steps the filter takes then do not depend on
+        # a verdict that a replay may change (a late marker pose moves last_marker_t)
+        self._advance(t)
+        p = self.params
+        if p.altitude_gate_sigma <= 0.0:  # turned off since the range came (a replay)
+            return False
+        if t < self.last_marker_t + RANGE_AFTER_MARKER_S:
             self.dropped["range.marker_in_view"] += 1
             return False
-        if not self._accept("range", t, range_m, x_q):
-            return False
-        P_q = np.asarray(x_q, dtype=float)[0:3]
+        P_q = x_q[0:3]
         _, inside = self.range_below(self.ukf.x, P_q)
         if inside:
             stream, gate, h_rows = "range", p.altitude_gate_sigma, self._batch.range

@@ -27,7 +27,8 @@ When no specific force came for ``accelerometer_max_age_s`` (an IMU dropout), or
 longer than that, the model drives the translation again, with its own process noise.
 
 P_q (x and y) is observed by nothing here: it is dead-reckoned, and its covariance grows.
-Time stamps and bad values follow :mod:`uav_landing.estimation.timed_ukf`.
+Time stamps (every measurement and command fused at its own, whatever the order they arrive in)
+and bad values follow :mod:`uav_landing.estimation.timed_ukf`.
 """
 
 from __future__ import annotations
@@ -51,6 +52,9 @@ E3 = np.array([0.0, 0.0, 1.0])
 class QuadUKF(TimedUKF):
     """State x_q = [P_q, V_q, euler_q, omega_q] (world, ZYX, body rates), as the MPC's model."""
 
+    # _q is not among them: _drive_to sets it from _driven and the noise in force before every use
+    _replayed = ("u_q", "t_command", "_f", "_t_f", "_driven", "_gated_since")
+
     def __init__(self, model: QuadrotorModel, params: QuadEstimatorParams, x0: Any, t0: float = 0.0,
                  P0: Any = None, u0: Any = None):
         self.model = model
@@ -64,7 +68,7 @@ class QuadUKF(TimedUKF):
         p = params
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
         super().__init__(self._fx_batch, x0, P0, t0, self._process_noise(p), p.sigma_points, EULER_IDX,
-                         p.late_tolerance_s)
+                         p.late_tolerance_s, p.replay_window_s)
         # The model's own step, built once in CasADi and mapped over the sigma points: the same
         # expressions as model.step on numpy, 15x faster than one call per point.
         x, u, h = ca.SX.sym("x", 12), ca.SX.sym("u", 4), ca.SX.sym("h")
@@ -80,7 +84,8 @@ class QuadUKF(TimedUKF):
                                p.process_noise_attitude, p.process_noise_rate])
 
     def retune(self, params: QuadEstimatorParams) -> None:
-        """New noise, tolerances and gate from the next predict or update on, keeping the state.
+        """New noise, tolerances, replay window and gate from the next predict or update on, keeping
+        the state (a replay applies them to the kept events too).
 
         The sigma-point scaling is built in (a change is refused: ValueError); the initial
         std only matters at a start.
@@ -88,7 +93,7 @@ class QuadUKF(TimedUKF):
         if params.sigma_points != self.params.sigma_points:
             raise ValueError("ukf.sigma_points cannot change while the filter runs")
         self.params = p = params
-        self.set_process_noise(self._process_noise(p), p.late_tolerance_s)
+        self.set_process_noise(self._process_noise(p), p.late_tolerance_s, p.replay_window_s)
         self._q_model = self._q.copy()
         self._q_accel = self._q.copy()
         self._q_accel[3:6] = np.asarray(p.process_noise_velocity_accelerometer, dtype=float) ** 2
@@ -107,9 +112,9 @@ class QuadUKF(TimedUKF):
                         and t - self.t <= self.params.accelerometer_max_age_s)
         self._q = self._q_accel if self._driven else self._q_model
 
-    def predict(self, t: float) -> None:
+    def _predict(self, t: float) -> None:
         self._drive_to(t)
-        super().predict(t)
+        super()._predict(t)
 
     def transform(self, g: Any, angles: tuple[int, ...] = (), t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         self._drive_to(t)
@@ -135,19 +140,18 @@ class QuadUKF(TimedUKF):
         return np.array(X).T
 
     def set_command(self, t: float, u_q: Any) -> bool:
-        """The command applied from time t on; the filter predicts to t with the previous one first.
+        """The command applied from time t on; the filter predicts to t with the command before it first.
 
-        A command older than the last one is dropped (``command.stale``); one older than the
-        filter's time but newer than the last command holds from now on.
+        An input event, applied at its stamp like a measurement (module docstring of
+        :mod:`~uav_landing.estimation.timed_ukf`): one stamped before the filter's time acts from
+        t on, the later measurements re-applied under it, even if it is older than the command in
+        force; one older than the history reaches is dropped (``command.stale``).
         """
-        u_q = np.asarray(u_q, dtype=float)
-        if not np.isfinite(t) or not np.all(np.isfinite(u_q)):
-            self.dropped["command.nan"] += 1
-            return False
-        if t < self.t_command:
-            self.dropped["command.stale"] += 1
-            return False
-        self.predict(t)
+        u_q = np.array(u_q, dtype=float)
+        return self._event("command", t, (u_q,), "_command", t, u_q)
+
+    def _command(self, t: float, u_q: np.ndarray) -> bool:
+        self._predict(t)
         self.u_q, self.t_command = u_q.copy(), float(t)
         self.accepted["command"] += 1
         return True
@@ -158,28 +162,33 @@ class QuadUKF(TimedUKF):
         mean of it and the previous sample the interval up to t (``use_accelerometer``)."""
         f = None
         if specific_force is not None:
-            f = np.asarray(specific_force, dtype=float)
+            f = np.array(specific_force, dtype=float)
             if f.shape != (3,) or not np.all(np.isfinite(f)):
                 self.dropped["imu.specific_force"] += 1  # the attitude and rates are still good
                 f = None
-        held, t_held = self._f, self._t_f
-        if f is not None and held is not None and t > self.t:
-            self._f = 0.5 * (held + f)  # the interval since the last sample
-        if not self._accept("imu", t, R, omega):
-            self._f, self._t_f = held, t_held
-            return False
+        R, omega = np.array(R, dtype=float), np.array(omega, dtype=float)
+        return self._event("imu", t, (R, omega), "_imu", t, R, omega, f)
+
+    def _imu(self, t: float, R: np.ndarray, omega: np.ndarray, f: np.ndarray | None) -> bool:
+        if f is not None and self._f is not None and t > self.t:
+            self._f = 0.5 * (self._f + f)  # the interval since the last sample
+        self._advance(t)
         if f is not None:
             self._f, self._t_f = f, float(t)
-        z = np.concatenate([R_to_euler(np.asarray(R, dtype=float)), omega])
+        z = np.concatenate([R_to_euler(R), omega])
         return self._update("imu", z, self._R_imu, lambda x: x[6:12], z_angles=(0, 1, 2))
 
     def update_altitude(self, t: float, range_m: float, surface: float | tuple[Any, Any] = 0.0,
                         surface_var: float = 0.0) -> bool:
         """Vertical range [m] to the surface below: a height [m], or a plane (point, upward normal)."""
         point, normal = ((0.0, 0.0, surface), E3) if np.isscalar(surface) else surface
-        point, normal = np.asarray(point, dtype=float), np.asarray(normal, dtype=float)
-        if not self._accept("altitude", t, range_m, point, normal, surface_var):
-            return False
+        point, normal = np.array(point, dtype=float), np.array(normal, dtype=float)
+        return self._event("altitude", t, (range_m, point, normal, surface_var), "_altitude",
+                           t, range_m, point, normal, surface_var)
+
+    def _altitude(self, t: float, range_m: float, point: np.ndarray, normal: np.ndarray,
+                  surface_var: float) -> bool:
+        self._advance(t)
         if abs(normal[2]) < 1e-6:  # a vertical "floor": no height above it
             self.dropped["altitude.rejected"] += 1
             return False
@@ -214,7 +223,9 @@ class QuadUKF(TimedUKF):
 
     def update_velocity(self, t: float, v_body: Any) -> bool:
         """Velocity over ground in the body frame [m/s] (optical flow)."""
-        if not self._accept("velocity", t, v_body):
-            return False
-        return self._update("velocity", np.asarray(v_body, dtype=float), self._R_velocity,
-                            lambda x: euler_to_R(x[6:9]).T @ x[3:6])
+        v_body = np.array(v_body, dtype=float)
+        return self._event("velocity", t, (v_body,), "_velocity", t, v_body)
+
+    def _velocity(self, t: float, v_body: np.ndarray) -> bool:
+        self._advance(t)
+        return self._update("velocity", v_body, self._R_velocity, lambda x: euler_to_R(x[6:9]).T @ x[3:6])

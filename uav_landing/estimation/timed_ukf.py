@@ -1,21 +1,46 @@
 """What both UKFs share: filterpy's UKF with angle-aware means and residuals, and time-stamped measurements.
 
-Time handling, the same for every stream of both filters:
+Time handling, the same for every stream of both filters. Messages carry their capture time as
+their stamp and reach a filter each with its stream's latency (navdata 25-65 ms, camera frames
+100-150 ms), so they arrive out of stamp order: a marker pose after ranges 0.1 s newer, a
+velocity after IMU samples 40 ms newer. Every measurement, and every command (an input event),
+is fused at its own stamp, with the result the filter would have reached had all arrived in
+stamp order (equal stamps in arrival order):
 
-- a measurement stamped after the filter's time first predicts the filter to its stamp;
-- one stamped at most ``late_tolerance_s`` before the filter's time (a message overtaken by a
-  faster stream, DDS jitter) is fused as if taken now; the error that makes is at most the
-  tolerance times the rate of change of the measured quantity;
-- an older one, or one with a NaN or infinite field, is dropped and counted in ``dropped`` under
-  ``"<stream>.stale"`` or ``"<stream>.nan"``, and one whose update fails numerically (a
-  non-finite result, P no longer positive definite) is undone and counted as
-  ``"<stream>.rejected"``; nothing raises, and the filter keeps predicting. There is no
-  innovation (chi-square) gate: a finite outlier is fused;
-- ``predict(t)`` to a time at or before the filter's is a no-op, so no stream ever moves it back.
+- an event stamped at or after the filter's time predicts the filter to its stamp and is
+  applied. It predicts whatever becomes of it (fused, gated, rejected), so the steps the filter
+  takes do not depend on a verdict that a replay may change;
+- each event is kept, with a snapshot of the filter just before it (x, P, the sigma points, the
+  time, and the subclass's own state named in ``_replayed``, as copies), while its stamp lies
+  within ``replay_window_s`` of the filter's time;
+- an event stamped before the filter's time is fused at its stamp: the filter goes back to the
+  snapshot before the first kept event stamped after it, applies it, re-applies the later kept
+  events in stamp order and predicts on to the time it had reached, so its clock never moves
+  back. A replay re-applies at most the events of the window: at worst, an event at the window's
+  edge, the window times the rate of all events (UKF 1 at 0.3 s: 45 events, 25-40 ms). With
+  navdata's latencies UKF 1 costs about 1.5 times its in-order CPU time (the velocity 40 ms and
+  the command 10 ms behind the IMU), UKF 2 twice (marker poses 0.12 s behind the ranges);
+- one stamped before the oldest state the filter can go back to (its start, or the window's
+  edge) by at most ``late_tolerance_s`` is fused at that state, as if taken then; the error that
+  makes is at most the tolerance times the rate of change of the measured quantity;
+- an older one, or one with a NaN or infinite field, is dropped before it enters the history
+  and counted in ``dropped`` under ``"<stream>.stale"`` or ``"<stream>.nan"``, and one whose
+  update fails numerically (a non-finite result, P no longer positive definite) is undone and
+  counted as ``"<stream>.rejected"``; nothing raises, and the filter keeps predicting. There is
+  no innovation (chi-square) gate here: a finite outlier is fused;
+- each event counts once in ``accepted`` and ``dropped`` (the nodes publish them): when a replay
+  changes what became of a kept event (a range fused on arrival, dropped once the older marker
+  pose is in), its count moves with it, so the counts are those of the stamp-order run;
+- ``predict(t)`` to a time at or before the filter's is a no-op, so no stream ever moves it back;
+  one that moves it is kept as an event too, so a replay takes the same steps.
+
+A replay applies the parameters in force (a ``retune`` is not an event), and what is not an
+event (a caller setting ``ukf.x`` or an attribute directly) is undone by a replay from before it.
 """
 
 from __future__ import annotations
 
+import bisect
 from collections import Counter
 from typing import Any, Callable, Sequence
 
@@ -84,14 +109,41 @@ class _BatchUKF(UnscentedKalmanFilter):
         return (self.residual_x(sigmas_f, x).T * self.Wc) @ self.residual_z(sigmas_h, z)
 
 
-class TimedUKF:
-    """A filterpy UKF with a clock, white-noise process densities, and counters of dropped measurements.
+def _finite(t: Any, values: Sequence[Any]) -> bool:
+    return bool(np.isfinite(t)) and all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in values)
 
-    ``fx_batch(sigmas, dt)`` propagates the sigma points (one per row) over dt.
+
+def _copied(value: Any) -> Any:
+    return value.copy() if isinstance(value, np.ndarray) else value
+
+
+class _Event:
+    """One kept event: how to apply it again, the filter just before it, and what it counted."""
+
+    __slots__ = ("t", "stream", "method", "args", "before", "counts")
+
+    def __init__(self, t: float, stream: str, method: str, args: tuple[Any, ...]):
+        self.t, self.stream, self.method, self.args = t, stream, method, args
+        self.before: tuple[Any, ...] | None = None
+        self.counts: tuple[Counter[str], Counter[str]] | None = None
+
+
+class TimedUKF:
+    """A filterpy UKF with a clock, white-noise process densities, counters of dropped measurements,
+    and the history that fuses late measurements at their stamps (module docstring).
+
+    ``fx_batch(sigmas, dt)`` propagates the sigma points (one per row) over dt. A subclass applies
+    each event through :meth:`_event`, by a method that first brings the filter to the event's
+    stamp (:meth:`_advance`); it names in ``_replayed`` the attributes its events change, and
+    overrides :meth:`_predict` (not :meth:`predict`) to act on every step.
     """
 
+    _replayed: tuple[str, ...] = ()
+    """The subclass's attributes that events change: kept (copied) with each snapshot, restored with it."""
+
     def __init__(self, fx_batch: Callable[[np.ndarray, float], np.ndarray], x0: Any, P0: Any, t0: float,
-                 q_density: Any, sigma: SigmaPointParams, angles: Sequence[int], late_tolerance_s: float):
+                 q_density: Any, sigma: SigmaPointParams, angles: Sequence[int], late_tolerance_s: float,
+                 replay_window_s: float):
         n = len(x0)
         self.points = MerweScaledSigmaPoints(n, sigma.alpha, sigma.beta, sigma.kappa)
         self._angles = list(angles)
@@ -109,12 +161,16 @@ class TimedUKF:
         self.ukf.x[self._angles] = wrap(self.ukf.x[self._angles])
         self.ukf.P = np.array(P0, dtype=float)
         self._q = np.asarray(q_density, dtype=float) ** 2
-        self.late_tolerance_s = late_tolerance_s
+        self.late_tolerance_s = float(late_tolerance_s)
+        self.replay_window_s = float(replay_window_s)
         self.t = float(t0)
         self.dropped: Counter[str] = Counter()
         """Dropped measurements by ``"<stream>.<reason>"``, reason ``stale``, ``nan`` or ``rejected``."""
         self.accepted: Counter[str] = Counter()
         """Fused measurements by stream."""
+        # the kept events in stamp order, and their stamps (for bisect)
+        self._events: list[_Event] = []
+        self._stamps: list[float] = []
 
     @property
     def state(self) -> np.ndarray:
@@ -125,10 +181,16 @@ class TimedUKF:
         return self.ukf.P.copy()
 
     def predict(self, t: float) -> None:
-        """Propagate the process model to time t (no-op if t is not after the filter's time)."""
-        if not np.isfinite(t):
-            self.dropped["predict.nan"] += 1
+        """Propagate the process model to time t (no-op if t is not after the filter's time).
+
+        Kept in the history like a measurement: a replay over it takes the same steps.
+        """
+        if np.isfinite(t) and t <= self.t:
             return
+        self._event("predict", t, (), "_predict", t)
+
+    def _predict(self, t: float) -> None:
+        """The process model to time t (no-op if t is not after the filter's time), outside the history."""
         if t <= self.t:
             return
         dt = t - self.t
@@ -137,29 +199,107 @@ class TimedUKF:
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         self.t = float(t)
 
-    def set_process_noise(self, q_density: Any, late_tolerance_s: float) -> None:
-        """White-noise densities (one per state) and the late tolerance, from the next step on."""
+    def set_process_noise(self, q_density: Any, late_tolerance_s: float, replay_window_s: float) -> None:
+        """White-noise densities (one per state), the late tolerance and the replay window, from the next step on."""
         q = np.asarray(q_density, dtype=float)
         if q.shape != self._q.shape:
             raise ValueError(f"{q.shape[0] if q.ndim else 1} process noise densities for {self._q.shape[0]} states")
         self._q = q ** 2
         self.late_tolerance_s = float(late_tolerance_s)
+        self.replay_window_s = float(replay_window_s)
 
-    def _accept(self, stream: str, t: float, *values: Any) -> bool:
-        """Gate a measurement (module docstring) and bring the filter to its time."""
-        if not np.isfinite(t) or not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in values):
+    # -- the history -------------------------------------------------------------------------
+
+    def _event(self, stream: str, t: float, values: Sequence[Any], method: str, *args: Any) -> bool:
+        """Apply ``self.<method>(*args)``, an event stamped t, at its stamp (module docstring).
+
+        ``values``: what must be finite for the event to enter the history. The method brings the
+        filter to t itself (:meth:`_advance`) and returns whether it fused the event.
+        """
+        if not _finite(t, values):
             self.dropped[f"{stream}.nan"] += 1
             return False
-        if t < self.t - self.late_tolerance_s:
+        t = float(t)
+        i = bisect.bisect_right(self._stamps, t)  # after the kept events stamped at t: arrival order
+        oldest = self._events[i].before[3] if i < len(self._events) else self.t
+        # older than the window (by more than the tolerance), or before the state it would be
+        # fused at by more than the tolerance (the filter's start; the window's edge)
+        if (t < self.t - self.replay_window_s - self.late_tolerance_s
+                or t < oldest - self.late_tolerance_s):
             self.dropped[f"{stream}.stale"] += 1
             return False
+        event = _Event(t, stream, method, args)
+        if i == len(self._events):
+            ok = self._apply(event)
+            self._events.append(event)
+            self._stamps.append(t)
+        else:
+            ok = self._replay(i, event)
+        edge = bisect.bisect_left(self._stamps, self.t - self.replay_window_s)
+        if edge:
+            del self._events[:edge], self._stamps[:edge]
+        return ok
+
+    def _replay(self, i: int, event: _Event) -> bool:
+        """Apply ``event`` before the kept events from index i on, and those again after it."""
+        reached = self.t
+        now = self._snapshot()
+        self._restore(self._events[i].before)
+        try:
+            ok = self._apply(event)
+        except BaseException:
+            self._restore(now)  # a malformed late event leaves the filter (and the history) as it was
+            raise
+        later = self._events[i:]
+        self._events.insert(i, event)
+        self._stamps.insert(i, event.t)
+        for e in later:
+            self._apply(e)
+        # the events took the filter back to where it was, as each predicts to its stamp; this
+        # keeps the clock from moving back should one not
+        self._predict(reached)
+        return ok
+
+    def _apply(self, event: _Event) -> bool:
+        """Snapshot, then apply the event; its counts replace those of its previous application."""
+        event.before = self._snapshot()
+        totals = self.accepted, self.dropped
+        self.accepted, self.dropped = Counter(), Counter()
+        try:
+            ok = bool(getattr(self, event.method)(*event.args))
+        finally:
+            counts = self.accepted, self.dropped
+            self.accepted, self.dropped = totals
+        if event.counts is not None:
+            self.accepted -= event.counts[0]
+            self.dropped -= event.counts[1]
+        self.accepted += counts[0]
+        self.dropped += counts[1]
+        event.counts = counts
+        return ok
+
+    def _snapshot(self) -> tuple[Any, ...]:
+        # the arrays only: filterpy's other attributes (K, S, x_prior...) are outputs, recomputed by
+        # every step, and Q is set before every predict
+        u = self.ukf
+        return (u.x.copy(), u.P.copy(), u.sigmas_f.copy(), self.t,
+                tuple(_copied(getattr(self, name)) for name in self._replayed))
+
+    def _restore(self, snapshot: tuple[Any, ...]) -> None:
+        # copies: an event may change the arrays in place, and the snapshot stays in the history
+        x, P, sigmas, t, extra = snapshot
+        self.ukf.x, self.ukf.P, self.ukf.sigmas_f, self.t = x.copy(), P.copy(), sigmas.copy(), t
+        for name, value in zip(self._replayed, extra):
+            setattr(self, name, _copied(value))
+
+    def _advance(self, t: float) -> None:
+        """Bring the filter to the stamp t of the event being applied (at or before t: it stays)."""
         if t > self.t:
-            self.predict(t)
+            self._predict(t)
         else:
             # filterpy's update uses the sigma points of the last predict: after an update at
             # the same time they no longer describe (x, P).
             self.ukf.sigmas_f = self.points.sigma_points(self.ukf.x, self.ukf.P)
-        return True
 
     def _update(self, stream: str, z: np.ndarray, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray],
                 z_angles: Sequence[int] = (), rows: bool = False) -> bool:
