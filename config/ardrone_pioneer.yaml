@@ -80,6 +80,25 @@
       dt: 0.08
       integrator: rk2
       substeps: 1
+      # The drone's delays, from the AR.Drone state estimator of tum_ardrone (Engel et al.,
+      # src/stateestimation/DroneKalmanFilter.cpp). A measurement is stamped with its capture
+      # time and arrives this much later; sim_plant in free run delays each stream so (plus
+      # sim.latency's jitter), and the NMPC plans from the state its command will act on. A
+      # command latency the NMPC does not know makes the flare late (10 ms: 0.43 m/s at contact
+      # instead of 0.15 on paper.yaml; 30 ms: a crash). sim_plant in lockstep flies each tick's
+      # command at once: set command_s 0 for a lockstepped graph. uav-landing-sim compensates
+      # its scenario's disturbances.latency_s instead (--latency-error to get it wrong).
+      latency:
+        # 100 ms from a command to the attitude navdata, less its 25 ms back and the attitude loop's own lag.
+        command_s: 0.05
+        # the navdata's 25 ms ping.
+        imu_s: 0.025
+        # navdata height: 40 ms older than the attitude in the same packet, plus the ping.
+        altitude_s: 0.065
+        # navdata velocity: 40 ms older than the attitude in the same packet, plus the ping.
+        velocity_s: 0.065
+        # video: 50 ms behind the attitude, plus its ping's difference to the navdata's.
+        camera_s: 0.1
 
 nmpc_controller:
   ros__parameters:
@@ -95,12 +114,6 @@ nmpc_controller:
         K_max: 16
         K_init: 16
         search_radius: 1
-        # Time from a period's start to its command acting on the drone. 0 for sim_plant in
-        # lockstep (it flies each tick's command from the tick on); through free-running nodes a
-        # command reached the simulated drone 6-24 ms late on two cores, and over the drone's WiFi
-        # expect tens of ms: set it, or the flare comes late (10 ms unaccounted for: 0.43 m/s at
-        # contact instead of 0.15 on paper.yaml; 30 ms: a crash).
-        command_latency_s: 0.0
         # The drone keeps flying its last command for two periods after K_opt = 0 before the
         # motors stop (the paper stops them at once). An estimate that puts the hull on the plane
         # while it is still millimetres above then meets it under power at the planned approach

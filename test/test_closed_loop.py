@@ -10,7 +10,7 @@ import pytest
 from uav_landing.control import ControlOutput, contact_after_plan
 from uav_landing.params import load_sim_params
 from uav_landing.sim.cli import format_summary, main, plot_flight
-from uav_landing.sim.closed_loop import run
+from uav_landing.sim.closed_loop import controller_model, run
 from uav_landing.sim.scenario import parse_scenario
 
 from conftest import CONFIG
@@ -244,6 +244,8 @@ def test_plot_writes_a_png(model_params, sim_params, tmp_path):
     (["--scenario", "{paper}", "--params", "{tmp}/nothere.yaml"], "nothere.yaml"),
     (["--scenario", "{paper}", "--json", "{tmp}/no/such/dir/out.json"], "no such directory"),
     ([], "--scenario"),
+    (["--scenario", "{paper}", "--latency-error", "-0.01"], "negative"),
+    (["--scenario", "{paper}", "--latency-error", "0.08"], "shorter than the control period model.dt"),
 ])
 def test_bad_input_is_a_one_line_error_and_exit_code_2(tmp_path, capsys, args, expected):
     doc = copy.deepcopy(FLAT)
@@ -253,3 +255,38 @@ def test_bad_input_is_a_one_line_error_and_exit_code_2(tmp_path, capsys, args, e
     err = capsys.readouterr().err
     assert code == 2
     assert err.count("\n") == 1 and err.startswith("uav-landing-sim: error: ") and expected in err
+
+
+def test_the_controller_compensates_the_plants_latency_not_the_files(model_params):
+    """Perfect feedback, perfect latency: model.latency.command_s is the scenario's
+    disturbances.latency_s (plus a deliberate error), whatever the parameter file says."""
+    assert model_params.latency.command_s == 0.05  # the hardware's, in the shipped file
+    s = scenario(disturbances={"wind_mps": [0, 0, 0], "latency_s": 0.02})
+    m = controller_model(s, model_params)
+    assert m.latency.command_s == 0.02
+    assert m.platform == s.model_params(model_params).platform  # the scenario's platform, as before
+    assert m.latency.imu_s == model_params.latency.imu_s and m.dt == model_params.dt
+    assert controller_model(s, model_params, 0.015).latency.command_s == pytest.approx(0.035)
+    assert controller_model(scenario(), model_params).latency.command_s == 0.0
+    with pytest.raises(ValueError, match="negative"):
+        controller_model(s, model_params, -0.03)
+    with pytest.raises(ValueError, match="model.latency.command_s.*model.dt"):
+        controller_model(s, model_params, 0.07)
+
+
+@pytest.mark.parametrize("extra, expected", [([], 0.0), (["--latency-error", "0.03"], 0.03)])
+def test_uav_landing_sim_hands_the_controller_the_scenarios_latency(monkeypatch, capsys, extra, expected):
+    import uav_landing.nmpc
+
+    built = []
+
+    class Fake:
+        @staticmethod
+        def from_files(paths, model):
+            built.append(model)
+            return Scripted(lambda self, k: (HOVER, 0))  # complete at once: the drone drops
+
+    monkeypatch.setattr(uav_landing.nmpc, "NmpcController", Fake)
+    main(["--scenario", str(CONFIG / "scenarios" / "paper.yaml"), *extra])  # paper.yaml: latency_s 0
+    capsys.readouterr()
+    assert len(built) == 1 and built[0].latency.command_s == pytest.approx(expected)

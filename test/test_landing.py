@@ -5,7 +5,7 @@ import pytest
 
 from uav_landing.nmpc import NmpcController
 from uav_landing.params import load_model_params, load_sim_params
-from uav_landing.sim.closed_loop import run
+from uav_landing.sim.closed_loop import controller_model, run
 from uav_landing.sim.scenario import load_scenario, scenarios_dir
 
 from conftest import CONFIG
@@ -20,7 +20,7 @@ def flights(mpc_params):
     results = {}
     for name in SCENARIOS:
         scenario = load_scenario(scenarios_dir() / f"{name}.yaml")
-        model = scenario.model_params(base)
+        model = controller_model(scenario, base)
         results[name] = run(scenario, model, sim, NmpcController(model, mpc_params)).metrics()
     return results
 
@@ -76,7 +76,7 @@ def test_paper_horizon_yaml_lands_the_paper_scenario_but_loses_the_marker_early(
     base = load_model_params(CONFIG / "ardrone_pioneer.yaml")
     sim = load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"])
     scenario = load_scenario(scenarios_dir() / "paper.yaml")
-    model = scenario.model_params(base)
+    model = controller_model(scenario, base)
     m = run(scenario, model, sim, NmpcController(model, mpc)).metrics()
     assert m["outcome"] == "landed", m.get("crash_reason")
     assert m["touchdown_time_s"] <= 2.5 and m["position_error_m"] <= 0.04
@@ -90,10 +90,9 @@ def test_paper_horizon_yaml_lands_the_paper_scenario_but_loses_the_marker_early(
 def test_a_command_latency_is_flown_out_when_the_controller_knows_it(mpc_params):
     """40 ms from a period's start to its command acting (a drone over WiFi): unaccounted for, the
     flare comes late and the paper scenario lands far harder than the paper's figures (measured:
-    0.43 m/s at 10 ms, a crash at 30 ms); with mpc.horizon.command_latency_s set to it, each plan
-    starts where the drone will be when its first command acts, and it lands as gently."""
-    import dataclasses
-
+    0.43 m/s at 10 ms, a crash at 30 ms); with model.latency.command_s set to it (controller_model's
+    default: the scenario's own), each plan starts where the drone will be when its first command
+    acts, and it lands as gently."""
     import yaml
 
     from uav_landing.sim.scenario import parse_scenario
@@ -103,16 +102,14 @@ def test_a_command_latency_is_flown_out_when_the_controller_knows_it(mpc_params)
     scenario = parse_scenario(doc, "paper, 40 ms command latency")
     base = load_model_params(CONFIG / "ardrone_pioneer.yaml")
     sim = load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"])
-    model = scenario.model_params(base)
 
-    def fly(latency_s):
-        mpc = dataclasses.replace(mpc_params, horizon=dataclasses.replace(mpc_params.horizon,
-                                                                          command_latency_s=latency_s))
-        return run(scenario, model, sim, NmpcController(model, mpc)).metrics()
+    def fly(latency_error_s):
+        model = controller_model(scenario, base, latency_error_s)
+        return run(scenario, model, sim, NmpcController(model, mpc_params)).metrics()
 
-    blind = fly(0.0)
+    blind = fly(-0.04)  # compensating nothing
     assert not blind["landed"] or blind["velocity_error_mps"] > 0.4
-    m = fly(0.04)
+    m = fly(0.0)
     assert m["landed"], m.get("crash_reason")
     assert m["touchdown_time_s"] <= 2.5 and m["position_error_m"] <= 0.04
     # measured 0.23 m/s: the touchdown approaches at mpc.weights.touchdown_speed_mps, 0.19 m/s
@@ -137,7 +134,7 @@ def test_the_touchdown_survives_a_centimetre_of_clearance_error_the_papers_does_
     base = load_model_params(CONFIG / "ardrone_pioneer.yaml")
     sim = load_sim_params([CONFIG / "ardrone_pioneer.yaml", CONFIG / "sim.yaml"])
     scenario = load_scenario(scenarios_dir() / "paper.yaml")
-    model = scenario.model_params(base)
+    model = controller_model(scenario, base)
     geometry = PlatformGeometry.from_params(model.platform)
     papers = dataclasses.replace(
         mpc_params, horizon=dataclasses.replace(mpc_params.horizon, touchdown_hold_s=0.0),

@@ -15,6 +15,12 @@ V_ROBOT = 0.25
 
 
 @pytest.fixture(scope="module")
+def model_params(model_params):
+    """The shipped model with commands acting at once, as fly_nominal flies them."""
+    return dataclasses.replace(model_params, latency=dataclasses.replace(model_params.latency, command_s=0.0))
+
+
+@pytest.fixture(scope="module")
 def controller(model_params, mpc_params):
     return NmpcController(model_params, mpc_params)
 
@@ -394,12 +400,12 @@ def test_solving_the_candidates_on_threads_gives_the_same_plans(model_params, mp
 
 
 def test_with_a_command_latency_the_plan_starts_where_the_first_command_acts(model_params, mpc_params):
-    """command_latency_s = tau: the command of the last period flies for tau more, so x_q(0) of
-    the plan is the measured state carried tau ahead under it (checked against a fine RK4 of the
-    model), and the command just sent becomes that last command for the next period."""
+    """model.latency.command_s = tau: the command of the last period flies for tau more, so x_q(0)
+    of the plan is the measured state carried tau ahead under it (checked against a fine RK4 of
+    the model), and the command just sent becomes that last command for the next period."""
     tau = 0.03
-    mpc = dataclasses.replace(mpc_params, horizon=dataclasses.replace(mpc_params.horizon, command_latency_s=tau))
-    ctrl = NmpcController(model_params, mpc)
+    model = dataclasses.replace(model_params, latency=dataclasses.replace(model_params.latency, command_s=tau))
+    ctrl = NmpcController(model, mpc_params)
     x_q, x_m, u_m = paper_like_start(ctrl, behind=1.0, above=0.3)
     ctrl.reset(x_q, x_m, u_m, np.zeros(4))
     u_prev, u_sent = np.array([-0.3, 0.1, 0.2, 0.5]), np.array([0.2, -0.1, -0.3, 0.0])
@@ -419,13 +425,18 @@ def test_with_a_command_latency_the_plan_starts_where_the_first_command_acts(mod
 
 
 def test_a_command_latency_of_a_whole_period_is_refused(model_params, mpc_params, controller):
-    late = dataclasses.replace(mpc_params, horizon=dataclasses.replace(mpc_params.horizon,
-                                                                       command_latency_s=model_params.dt))
-    with pytest.raises(ValueError, match="command_latency_s.* shorter than the control period model.dt"):
-        NmpcController(model_params, late)
-    with pytest.raises(ValueError, match="command_latency_s"):
-        controller.retune(late, model_params.input_bounds)
-    assert controller.mpc.horizon.command_latency_s == 0.0  # the refused value did not stick
+    late = dataclasses.replace(model_params.latency, command_s=model_params.dt)
+    with pytest.raises(ValueError, match="command_s.* shorter than the control period model.dt"):
+        NmpcController(dataclasses.replace(model_params, latency=late), mpc_params)
+    with pytest.raises(ValueError, match="command_s"):
+        controller.retune(mpc_params, model_params.input_bounds, late)
+    assert controller.model.latency.command_s == 0.0  # the refused value did not stick
+    # a latency within the period is taken from the next step on; None keeps the one flying
+    controller.retune(mpc_params, model_params.input_bounds, dataclasses.replace(late, command_s=0.02))
+    controller.retune(mpc_params, model_params.input_bounds)
+    assert controller.model.latency.command_s == 0.02
+    controller.retune(mpc_params, model_params.input_bounds, model_params.latency)
+    assert controller.model.latency.command_s == 0.0
 
 
 def test_a_guess_starts_each_marker_view_slack_at_its_steps_largest_violation(view_controller):

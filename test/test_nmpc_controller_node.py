@@ -254,11 +254,14 @@ def test_live_tuning_through_set_parameters(rig):
     assert rig.node.get_parameter("model.input_bounds.phi_B").value == 0.1
     assert rig.node.controller.mpc.horizon.K_max == 16
     # the command latency is live, but must end within its period (model.dt = 0.08 s)
-    assert _set(rig, "mpc.horizon.command_latency_s", 0.03).successful
-    assert rig.node.controller.mpc.horizon.command_latency_s == 0.03
-    res = _set(rig, "mpc.horizon.command_latency_s", 0.08)
-    assert not res.successful and "command_latency_s" in res.reason and "model.dt" in res.reason
-    assert rig.node.controller.mpc.horizon.command_latency_s == 0.03
+    assert _set(rig, "model.latency.command_s", 0.03).successful
+    assert rig.node.controller.model.latency.command_s == 0.03
+    res = _set(rig, "model.latency.command_s", 0.08)
+    assert not res.successful and "model.latency.command_s" in res.reason and "model.dt" in res.reason
+    assert rig.node.controller.model.latency.command_s == 0.03
+    # the sensors' latencies are the estimators' and the plant's, not the controller's to change
+    res = _set(rig, "model.latency.camera_s", 0.2)
+    assert not res.successful and "read-only" in res.reason
 
 
 def test_start_waits_for_the_robots_motion_to_settle(rig):

@@ -56,7 +56,7 @@ def test_out_of_range_set_is_refused_and_leaves_the_value(node):
 
 def test_cross_checks_of_the_schema_refuse_a_change(node):
     declare_from_schema(node, HorizonParams, "mpc.horizon.", {"K_max": 10, "K_init": 10, "search_radius": 1,
-                                                             "command_latency_s": 0.0, "touchdown_hold_s": 0.0})
+                                                             "touchdown_hold_s": 0.0})
     [result] = node.set_parameters([Parameter("mpc.horizon.K_max", value=8)])
     assert not result.successful and "K_init" in result.reason and "exceeds" in result.reason
     assert node.get_parameter("mpc.horizon.K_max").value == 10

@@ -324,6 +324,31 @@ def test_latency_delays_the_effect_of_a_command(model_params, sim_params):
     np.testing.assert_allclose(z_late[50:], z0[:151], atol=1e-12)  # then the same climb, 0.1 s late
 
 
+def test_a_command_can_carry_its_own_latency_and_never_overtakes_an_earlier_one(model_params, sim_params):
+    """What sim_plant does with model.latency.command_s and its jitter: the latency per command,
+    in place of the scenario's; a command held up longer holds back the ones sent after it."""
+    plant = Plant(scenario(disturbances={"wind_mps": [0, 0, 0], "latency_s": 0.1}), model_params, sim_params)
+    trim = plant.u_applied.copy()
+    a, b, c = (np.array([z, 0.0, 0.0, 0.0]) for z in (0.1, 0.2, 0.3))
+    plant.send(a, 0.0, 0.03)  # step 15
+    plant.send(b, 0.002, 0.01)  # due at step 6, before a: it waits for a, at step 15
+    plant.send(c, 0.004, 0.05)  # step 27
+    applied = []
+    for _ in range(30):
+        applied.append(plant.u_applied.copy())
+        plant.step()
+    np.testing.assert_array_equal(plant.u_applied, c)
+    np.testing.assert_array_equal(applied[:16], np.tile(trim, (16, 1)))  # the trim flies steps 0-14
+    np.testing.assert_array_equal(applied[16], b)  # a and b both fell due at step 15: b, sent later, wins
+    np.testing.assert_array_equal(applied[27], b)
+    np.testing.assert_array_equal(applied[28], c)
+    plant.cut_motors(plant.t_scenario, 0.0)
+    plant.step()
+    assert not plant.motors_on and plant.motors_off_time == pytest.approx(30 * plant.h)
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        Plant(scenario(), model_params, sim_params).send(a, 0.0, -0.01)
+
+
 def test_motors_off_is_free_fall_with_drag(model_params, sim_params):
     quad = true_quadrotor(model_params, sim_params)
     off = motors_off(quad)

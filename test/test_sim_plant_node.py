@@ -345,3 +345,180 @@ def test_start_runs_anyway_after_the_timeout_and_refuses_a_bad_entry(make_rig):
                      (["/ardrone/cmd_vel:1"], "not a topic sim_plant publishes")):
         with pytest.raises(ValueError, match=why):
             make_rig(start_when_subscribed=bad)
+
+
+# -- latencies and the wall clock ---------------------------------------------------------------
+
+
+def _record(rig, kind, topic, qos, key):
+    """Append (key, stamp or clock [s], the plant's time then) to rig.events as the probe receives them."""
+    if not hasattr(rig, "events"):
+        rig.events = []
+    return rig.probe.create_subscription(kind, topic, lambda m: rig.events.append((key, t_of(m), rig.sim.plant.t)),
+                                         qos)
+
+
+def _published(rig, *names):
+    """Log (publisher name, stamp or clock [s]) of every message the plant publishes on ``names``,
+    in publish order. A subscriber's view is not that order: DDS keeps none across topics, and on
+    a loaded machine a /clock subscription lagged the IMU's by 90 ms."""
+    log = []
+    for name in names:
+        pub = getattr(rig.sim, name)
+        pub.publish = lambda m, name=name, publish=pub.publish: (log.append((name, t_of(m))), publish(m))[1]
+    return log
+
+
+def _ages_against_the_clock(log, name):
+    """Per message of publisher ``name``: the /clock published last before it, less its stamp."""
+    ages, clock = [], None
+    for n, t in log:
+        if n == "clock_pub":
+            clock = t
+        elif n == name and clock is not None:
+            ages.append(clock - t)
+    return np.array(ages)
+
+
+def test_sensor_messages_carry_their_capture_time_and_arrive_their_latency_later(make_rig):
+    """model.latency.imu_s 0.05 s and a jitter of up to 0.01 s: each IMU message is stamped with its
+    capture (on the 10 ms grid of its rate) and published 0.05-0.06 s later on the plant's clock;
+    the camera image is rendered at its capture and published model.latency.camera_s later."""
+    rig = make_rig(render=True, real_time_factor=1.0, **{"model.latency.imu_s": 0.05, "sim.latency.imu_jitter_s": 0.01,
+                                                         "model.latency.camera_s": 0.1, "sim.latency.camera_jitter_s": 0.0})
+    log = _published(rig, "clock_pub", "imu_pub", "image_pub", "quad_pub")
+    received = []
+    rig.probe.create_subscription(Imu, "/ardrone/imu", lambda m: received.append((t_of(m), rig.sim.plant.t)),
+                                  SENSOR_QOS)
+    assert rig.connected() and rig.spin_until(lambda: rig.sim.imu_pub.get_subscription_count() == 2)
+    assert rig.spin_until(lambda: sum(n == "image_pub" for n, _ in log) >= 6 and len(received) >= 25, 20.0)
+    # /clock every 10 ms, the physics step 2 ms: the clock before a message is at most 10 ms
+    # behind the step it went out in, which is at most a step after capture + latency + jitter
+    h = rig.sim.plant.h
+    imu = _ages_against_the_clock(log, "imu_pub")
+    assert len(imu) > 20 and imu.min() > 0.05 - 0.01 - 1e-9 and imu.max() <= 0.06 + h + 1e-9, imu
+    assert np.ptp(imu) > 0.005  # jittered
+    image = _ages_against_the_clock(log, "image_pub")
+    assert len(image) >= 5 and image.min() > 0.1 - 0.01 - 1e-9 and image.max() <= 0.1 + h + 1e-9, image
+    # stamps are capture times, on the IMU's 10 ms grid, and the received ones never came early
+    stamps = np.array([t for t, _ in received])
+    np.testing.assert_allclose(stamps / 0.01, np.round(stamps / 0.01), atol=1e-6)
+    assert all(t_rx >= t + 0.05 - 1e-9 for t, t_rx in received)
+    # the ground truth is not delayed: when an IMU message goes out, the truth is 50 ms ahead of it
+    truth = None
+    for n, t in log:
+        if n == "quad_pub":
+            truth = t
+        elif n == "imu_pub" and truth is not None:
+            assert truth >= t + 0.05 - 0.01 - 1e-9
+
+
+def test_a_command_acts_model_latency_command_s_after_it_arrives(make_rig):
+    rig = make_rig(real_time_factor=1.0, hold_until_command=False,
+                   **{"model.latency.command_s": 0.05, "sim.latency.command_jitter_s": 0.0})
+    assert rig.connected()
+    plant = rig.sim.plant
+    trim = plant.u_applied.copy()
+    flown, arrivals = [], []
+    step, command = plant.step, rig.sim._command
+
+    def recording_step():
+        out = step()
+        flown.append((plant.t, plant.u_applied.copy()))  # the command the step that ended at t flew
+        return out
+
+    def recording_command(msg, source):
+        arrivals.append(plant.t_scenario)
+        return command(msg, source)
+
+    plant.step, rig.sim._command = recording_step, recording_command
+    rig.spin_until(lambda: False, 0.2)
+    rig.cmd(z=0.5)
+    assert rig.spin_until(lambda: arrivals and plant.t > arrivals[0] + 0.3)
+    t_arrival = arrivals[0]
+    first = next(t for t, u in flown if not np.array_equal(u, trim))
+    # flown from the first physics step at or after arrival + 0.05 s
+    assert first - plant.h == pytest.approx(math.ceil((t_arrival + 0.05) / plant.h - 1e-9) * plant.h, abs=1e-9)
+    assert all(np.array_equal(u, trim) for t, u in flown if t <= t_arrival + 0.05 - 1e-9)
+    # the ground truth agrees: level hover until then, climbing after
+    vz = [(t_of(m), m.twist.twist.linear.z) for m in rig.got["quad"]]
+    assert all(abs(v) < 1e-6 for t, v in vz if t <= t_arrival + 0.05)
+    assert all(v > 0.01 for t, v in vz if t >= t_arrival + 0.1)
+
+
+def test_each_stream_keeps_its_order_under_jitter(make_rig):
+    """Jitter of 50 ms at the IMU's 10 ms spacing would reorder nearly every message: a message
+    waits for the one captured before it instead, while the streams interleave among each other."""
+    from sensor_msgs.msg import Range
+
+    rig = make_rig(real_time_factor=1.0, **{"model.latency.imu_s": 0.0, "sim.latency.imu_jitter_s": 0.05,
+                                            "sim.latency.altitude_jitter_s": 0.05, "sim.latency.velocity_jitter_s": 0.05})
+    for kind, topic, key in ((Imu, "/ardrone/imu", "imu"), (Range, "/ardrone/altitude", "altitude"),
+                             (TwistStamped, "/ardrone/velocity", "velocity")):
+        _record(rig, kind, topic, SENSOR_QOS, key)
+    assert rig.connected() and rig.spin_until(lambda: rig.sim.imu_pub.get_subscription_count() == 2
+                                              and rig.sim.alt_pub.get_subscription_count() == 1
+                                              and rig.sim.vel_pub.get_subscription_count() == 1)
+    rig.spin_until(lambda: False, 1.5)
+    for key in ("imu", "altitude", "velocity"):
+        stamps = [t for k, t, _ in rig.events if k == key]
+        assert len(stamps) > 10 and np.all(np.diff(stamps) > 0), key
+    # across streams the arrival order is not the capture order
+    stamps = [t for _, t, _ in rig.events]
+    assert any(b < a - 0.02 for a, b in zip(stamps, stamps[1:]))
+
+
+def test_lockstep_and_model_latency_false_fly_no_latency(make_rig):
+    rig = make_rig(lockstep=True, hold_until_command=False, **{"model.latency.imu_s": 0.05})
+    assert rig.connected() and not rig.sim.latency_on
+    rig.cmd()
+    assert rig.spin_until(lambda: rig.got["imu"] and t_of(rig.got["imu"][-1]) > 0.07)
+    rig.spin_until(lambda: False, 0.1)
+    assert t_of(rig.got["imu"][-1]) == pytest.approx(rig.sim.plant.t)  # the sensors of t_k are out at t_k
+    free = make_rig(real_time_factor=1.0, model_latency=False, **{"model.latency.imu_s": 0.05})
+    assert not free.sim.latency_on and free.sim.delays.draw("command") == 0.0
+
+
+def test_model_latency_parameters_default_to_the_model_file_and_are_refused_past_a_period(make_rig):
+    from uav_landing.params import ParameterError, load_model_params
+
+    from conftest import CONFIG
+
+    rig = make_rig()
+    shipped = load_model_params(CONFIG / "ardrone_pioneer.yaml").latency
+    for name in ("command_s", "imu_s", "altitude_s", "velocity_s", "camera_s"):
+        assert rig.sim.get_parameter(f"model.latency.{name}").value == getattr(shipped, name)
+        assert rig.sim.describe_parameter(f"model.latency.{name}").read_only
+    assert rig.sim.plant.model_params.latency == shipped
+    with pytest.raises(ParameterError, match="model.latency.command_s.*model.dt"):
+        make_rig(**{"model.latency.command_s": 0.08})
+
+
+def test_stamp_clock_wall_stamps_the_system_clock_and_publishes_no_clock(make_rig, tmp_path):
+    rig = make_rig(stamp_clock="wall", scenario=scenario_file(tmp_path, start_relative_m=[0.0, 0.0, 0.2]))
+    assert rig.sim.clock_pub is None
+    assert rig.spin_until(lambda: rig.sim.imu_pub.get_subscription_count() > 0
+                          and rig.reset_pub.get_subscription_count() > 0)
+    received = []
+    rig.probe.create_subscription(Imu, "/ardrone/imu", lambda m: received.append((time.time(), t_of(m))), SENSOR_QOS)
+    rig.spin_until(lambda: len(received) >= 10, 5.0)
+    # the node's own publishers, not the graph's: an earlier test's plant can linger in discovery
+    assert "/clock" not in {p.topic_name for p in rig.sim.publishers} and rig.got["clock"] == []
+    assert len(received) >= 10
+    ages = np.array([now - stamp for now, stamp in received])
+    assert np.all(np.abs(ages) < 0.3), ages  # captured 25 ms (model.latency.imu_s) before it came
+    rig.reset_pub.publish(Empty())
+    assert rig.spin_until(lambda: rig.got["outcome"])
+    out = json.loads(rig.got["outcome"][0].data)
+    assert out["kind"] == "crashed" and out["time"] < 1.0  # scenario time
+    assert abs(out["start_time_s"] - time.time()) < 5.0  # on the stamps' clock
+
+
+@pytest.mark.parametrize("params", [dict(lockstep=True), dict(real_time_factor=0.0), dict(real_time_factor=2.0)])
+def test_stamp_clock_wall_needs_a_free_run_in_real_time(make_rig, params):
+    from uav_landing.params import ParameterError
+
+    with pytest.raises(ParameterError, match="stamp_clock.*lockstep false and real_time_factor 1"):
+        make_rig(stamp_clock="wall", **params)
+    with pytest.raises(ParameterError, match="'gps' is not one of sim, wall"):
+        make_rig(stamp_clock="gps")

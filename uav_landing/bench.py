@@ -23,7 +23,7 @@ import numpy as np
 from uav_landing.control import ControlOutput
 from uav_landing.nmpc import NmpcController, blasfeo
 from uav_landing.params import config_dir, load_model_params, load_mpc_params, load_sim_params
-from uav_landing.sim.closed_loop import run
+from uav_landing.sim.closed_loop import controller_model, run
 from uav_landing.sim.scenario import load_scenario
 
 
@@ -61,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     scenario = load_scenario(args.scenario)
-    model = scenario.model_params(load_model_params(args.params, "nmpc_controller"))
+    model = controller_model(scenario, load_model_params(args.params, "nmpc_controller"))
     mpc = load_mpc_params(args.params)
     if args.no_jit:
         mpc = dataclasses.replace(mpc, solver=dataclasses.replace(mpc.solver, jit=False))

@@ -5,7 +5,7 @@ x_q(0) measured now and knows u_q(0), the command already being applied during t
 (the one it returned last time). It returns u_q(1), which the runner applies during the next
 period. K_opt = 0 means the manoeuvre is complete: motors off now. Where a command takes a
 while to reach the drone, :class:`uav_landing.nmpc.NmpcController` plans from the state that far
-ahead (``mpc.horizon.command_latency_s``) instead.
+ahead (``model.latency.command_s``) instead.
 """
 
 from __future__ import annotations

@@ -120,6 +120,32 @@ class PlatformParams:
 
 
 @dataclass(frozen=True)
+class LatencyParams:
+    """The drone's delays: its commands' on the way in, its measurements' on the way out.
+
+    A measurement's message carries its capture time as its stamp and arrives its latency later;
+    sim_plant holds each back that long (plus its sim.latency jitter), and the NMPC plans from the
+    state its command will act on.
+    """
+
+    command_s: float = spec("s", 0.0, 0.5, "time from a control period's start to its command acting on the "
+                            "drone (bridge, Wi-Fi, firmware); each plan starts from the state predicted that "
+                            "far ahead under the command still flying; shorter than model.dt")
+    imu_s: float = spec("s", 0.0, 1.0, "time from an /ardrone/imu sample's capture (its stamp) to its message arriving")
+    altitude_s: float = spec("s", 0.0, 1.0, "time from an /ardrone/altitude range's capture (its stamp) to its message arriving")
+    velocity_s: float = spec("s", 0.0, 1.0, "time from an /ardrone/velocity sample's capture (its stamp) to its message arriving")
+    camera_s: float = spec("s", 0.0, 1.0, "time from a front camera frame's capture (its stamp) to its image arriving")
+
+
+def latency_problem(command_s: float, dt: float, prefix: str = "model.") -> str | None:
+    """Why a command latency cannot be flown out, or None: it must end within its control period."""
+    if command_s < dt:
+        return None
+    return (f"parameter '{prefix}latency.command_s': {command_s:g} s must be shorter than "
+            f"the control period {prefix}dt = {dt:g} s")
+
+
+@dataclass(frozen=True)
 class ModelParams:
     """Everything the models need: the one set that the MPC, the UKFs and the plant share."""
 
@@ -132,6 +158,11 @@ class ModelParams:
     dt: float = spec("s", 0.005, 1.0, "control period, the MPC's time step")
     integrator: str = spec("-", desc="in-period integrator of the discrete model (4)", choices=("euler", "rk2", "rk4"))
     substeps: int = spec("-", 1, 20, "integrator steps per period")
+    latency: LatencyParams = spec("-", desc="command and sensor latencies")
+
+    def cross_check(self, prefix: str) -> list[str]:
+        problem = latency_problem(self.latency.command_s, self.dt, prefix)
+        return [problem] if problem else []
 
 
 @dataclass(frozen=True)
@@ -141,9 +172,6 @@ class HorizonParams:
     K_max: int = spec("steps", 1, 50, "largest prediction horizon K_max (9g)")
     K_init: int = spec("steps", 1, 50, "initial guess of K_opt, K_mean's start value")
     search_radius: int = spec("steps", 0, 10, "r: candidates are K_mean - r .. K_mean + r")
-    command_latency_s: float = spec("s", 0.0, 0.5, "time from a control period's start to its command acting on the "
-                                    "drone (bridge, radio, firmware); each plan starts from the state predicted that "
-                                    "far ahead under the command still flying; shorter than model.dt")
     touchdown_hold_s: float = spec("s", 0.0, 1.0, "after K_opt = 0 the last command keeps flying this long (whole "
                                    "periods, rounded up) before the manoeuvre is complete and the motors stop, so that "
                                    "a contact later than estimated comes under power, not in free fall; 0: motors off "
@@ -254,12 +282,24 @@ class TouchdownLimits:
 
 
 @dataclass(frozen=True)
+class LatencyJitter:
+    """How much each of the drone's delays (model.latency) varies: per message, uniform in [0, jitter] on top."""
+
+    imu_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of an /ardrone/imu message")
+    altitude_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of an /ardrone/altitude message")
+    velocity_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of an /ardrone/velocity message")
+    camera_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of a front camera image and its camera_info")
+    command_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of a command (cmd_vel, land, reset) acting")
+
+
+@dataclass(frozen=True)
 class SimParams:
     """The simulated plant that stands in for the hardware."""
 
     rate_hz: float = spec("Hz", 50.0, 10000.0, "physics integration rate (RK4)")
     mismatch: PlantMismatch = spec("-", desc="plant parameter errors against the model")
     touchdown: TouchdownLimits = spec("-", desc="touchdown judging")
+    latency: LatencyJitter = spec("-", desc="jitter of the drone's latencies (sim_plant in free run)")
 
 
 @dataclass(frozen=True)

@@ -28,18 +28,10 @@ from uav_landing.control import TOUCHDOWN, ControlOutput
 from uav_landing.models import MobileRobotModel, PlatformGeometry
 from uav_landing.nmpc.jit import cache_dir
 from uav_landing.nmpc.problem import CostTerms, InnerSolution, InnerSolver, PlatformPredictor, compile_solver
-from uav_landing.params import (InputBounds, ModelParams, MpcParams, ParameterError, load_model_params,
-                                load_mpc_params)
+from uav_landing.params import (InputBounds, LatencyParams, ModelParams, MpcParams, ParameterError, latency_problem,
+                                load_model_params, load_mpc_params)
 
 HOVER = np.zeros(4)
-
-
-def latency_problem(command_latency_s: float, dt: float) -> str | None:
-    """Why a command latency cannot be flown out, or None: it must end within its period."""
-    if command_latency_s < dt:
-        return None
-    return (f"parameter 'mpc.horizon.command_latency_s': {command_latency_s:g} s must be shorter than "
-            f"the control period model.dt = {dt:g} s")
 
 
 @dataclass
@@ -62,7 +54,7 @@ class NmpcController:
         self.model = model
         self.mpc = mpc
         self.dt = model.dt
-        self._check_latency(mpc)
+        self._check_latency(model.latency)
         self.backend = backend or mpc.solver.backend
         self.terms = CostTerms(model, mpc)
         self.geometry = PlatformGeometry.from_params(model.platform)
@@ -82,7 +74,7 @@ class NmpcController:
         self._pool = ThreadPoolExecutor(self._helpers, "nmpc") if self._helpers > 0 else None
         self.K_mean = mpc.horizon.K_init
         self.u_applied = HOVER.copy()
-        # The command that flies until u_applied takes effect, command_latency_s into a period.
+        # The command that flies until u_applied takes effect, model.latency.command_s into a period.
         self.u_previous = HOVER.copy()
         self.plan: _Plan | None = None
         # last period's usable candidate solutions by K: the warm starts of this period's
@@ -96,8 +88,9 @@ class NmpcController:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
 
-    def retune(self, mpc: MpcParams, input_bounds: InputBounds) -> None:
-        """New cost weights, input bounds u_B and search radius r, used from the next step on.
+    def retune(self, mpc: MpcParams, input_bounds: InputBounds, latency: LatencyParams | None = None) -> None:
+        """New cost weights, input bounds u_B, search radius r and command latency (``latency``;
+        None: unchanged), used from the next step on.
 
         They are NLP parameters or outer-loop settings, so nothing is rebuilt. What the solvers
         were built from (K_max, K_init, the solver and constraint settings, the superellipse
@@ -111,8 +104,9 @@ class NmpcController:
         changed = [name for name, (new, old) in fixed.items() if new != old]
         if changed:
             raise ValueError(f"built into the solvers, cannot change while running: {', '.join(changed)}")
-        self._check_latency(mpc)
-        self.model = dataclasses.replace(self.model, input_bounds=input_bounds)
+        latency = self.model.latency if latency is None else latency
+        self._check_latency(latency)
+        self.model = dataclasses.replace(self.model, input_bounds=input_bounds, latency=latency)
         self.mpc = mpc
         self.terms.model, self.terms.mpc = self.model, mpc  # the NLPs read both at every solve
         self.u_B = np.array(input_bounds.u_B)
@@ -247,20 +241,20 @@ class NmpcController:
         for h in helpers:
             h.result()
 
-    def _check_latency(self, mpc: MpcParams) -> None:
-        problem = latency_problem(mpc.horizon.command_latency_s, self.dt)
+    def _check_latency(self, latency: LatencyParams) -> None:
+        problem = latency_problem(latency.command_s, self.dt)
         if problem:
             raise ParameterError(problem)
 
     def _at_command_time(self, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The state when u_applied starts to act: command_latency_s on, under u_previous.
+        """The state when u_applied starts to act: model.latency.command_s on, under u_previous.
 
         A plan assumes u_q(0) acts from x_q(0) on. Measured, a command reached the simulated drone
         6-24 ms after its tick through free-running ROS nodes, and 10 ms of it unaccounted for
         lands the paper's scenario at 0.43 m/s instead of 0.15 (30 ms: a crash): the flare comes
         late. So the plan starts where the drone will be when its first command arrives.
         """
-        tau = self.mpc.horizon.command_latency_s
+        tau = self.model.latency.command_s
         if tau <= 0.0:
             return x_q, x_m
         x_q = np.asarray(self.terms.quad.step(x_q, self.u_previous, dt=tau, integrator="rk4",

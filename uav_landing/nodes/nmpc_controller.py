@@ -4,7 +4,7 @@
   ardrone_pioneer.yaml; one NmpcController is built from them at start-up. Live, from the next
   period on (``ros2 param set``, validated against the schema's ranges): ``mpc.weights.*``,
   ``model.input_bounds.{zdot,phi,theta,r}_B``, ``mpc.horizon.search_radius`` and
-  ``mpc.horizon.command_latency_s`` (refused unless shorter than ``model.dt``); the rest is
+  ``model.latency.command_s`` (refused unless shorter than ``model.dt``); the rest is
   read-only (built into the solvers, or the model the estimators share). ``stale_timeout_s``
   (read at every tick).
 - Inputs, all SENSOR_QOS (best effort: matches a reliable or best-effort publisher, only the
@@ -25,8 +25,9 @@
   predicted to the tick (the quad with the command that flew since the last tick, the robot
   with its u_m) with that command fixed as u_q(0) (9d), and keeps the new u_q(1) for the next
   tick. So the solve time never delays a command, and a command never flies a period early.
-  Where commands take ``mpc.horizon.command_latency_s`` to act, the plan starts that much later,
-  from the state the previous command carries the drone to.
+  Where commands take ``model.latency.command_s`` to act (sim_plant in free run delays them by
+  the same parameter), the plan starts that much later, from the state the previous command
+  carries the drone to.
 - An estimate older than ``stale_timeout_s`` (header stamp vs node clock) or missing: hover, the
   reason in /diagnostics (and a throttled warning in flight); the state is kept, so the flight
   resumes once the estimates are fresh again. ~/start is refused until all are fresh and the
@@ -42,7 +43,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
@@ -52,11 +53,10 @@ from uav_landing.control import TOUCHDOWN
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
-from uav_landing.nmpc.controller import latency_problem
 from uav_landing.nodes.common import (COMMAND_QOS, FLYING, SENSOR_QOS, declare_from_schema, float_range,
                                       read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.nodes.rviz import LandingMarkers
-from uav_landing.params import InputBounds, ModelParams, MpcParams, config_dir, read_ros_yaml
+from uav_landing.params import InputBounds, LatencyParams, ModelParams, MpcParams, config_dir, read_ros_yaml
 
 NAME = "nmpc_controller"
 FRAME_ID = "odom"
@@ -100,12 +100,14 @@ class NmpcControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NAME, **kwargs)
         yaml = read_ros_yaml(config_dir() / "ardrone_pioneer.yaml", NAME)
-        # Live (take effect at the next period): the cost weights, the input bounds u_B and the
-        # search radius, all NLP parameters or outer-loop settings. The rest was built into the
-        # solvers or is the model the estimators share.
+        # Live (take effect at the next period): the cost weights, the input bounds u_B, the
+        # search radius and the command latency, all NLP parameters or outer-loop settings (the
+        # model's cross-check refuses a command latency of model.dt or more). The rest was built
+        # into the solvers or is the model the estimators share; the sensors' latencies are theirs.
         self.model: ModelParams = declare_from_schema(self, ModelParams, "model.", yaml.get("model", {}), [
             "model.quadrotor", "model.low_level", "model.input_bounds.mu", "model.camera", "model.superellipsoid",
-            "model.platform", "model.dt", "model.integrator", "model.substeps"])
+            "model.platform", "model.dt", "model.integrator", "model.substeps", "model.latency.imu_s",
+            "model.latency.altitude_s", "model.latency.velocity_s", "model.latency.camera_s"])
         self.mpc: MpcParams = declare_from_schema(self, MpcParams, "mpc.", yaml.get("mpc", {}), [
             "mpc.horizon.K_max", "mpc.horizon.K_init", "mpc.solver", "mpc.constraints"])
         self.declare_parameter("stale_timeout_s", 0.3, ParameterDescriptor(
@@ -117,7 +119,6 @@ class NmpcControllerNode(Node):
                         "through the marker loss with it (0.05 m/s off is 5 cm at touchdown). The estimate starts at "
                         "0.5 m/s and settles near 0.05 within about 1.5 s of marker poses"))
         self.input_std = (math.inf, math.inf)
-        self.add_on_set_parameters_callback(self._refuse_late_commands)
         self.controller = NmpcController(self.model, self.mpc)
         self.quad_model = QuadrotorModel.from_params(self.model)
         self.K_max = self.mpc.horizon.K_max
@@ -148,23 +149,14 @@ class NmpcControllerNode(Node):
         self.create_timer(self.model.dt, self._tick)
         self.add_post_set_parameters_callback(self._on_params_set)
 
-    def _refuse_late_commands(self, params) -> SetParametersResult:
-        # model.dt is read-only, so the schema's own check of each group cannot see this pair
-        for p in params:
-            if p.name == "mpc.horizon.command_latency_s":
-                problem = latency_problem(float(p.value), self.model.dt)
-                if problem:
-                    return SetParametersResult(successful=False, reason=problem)
-        return SetParametersResult(successful=True)
-
     def _on_params_set(self, params) -> None:
-        if not any(p.name.startswith(("mpc.", "model.input_bounds.")) for p in params):
+        if not any(p.name.startswith(("mpc.", "model.input_bounds.", "model.latency.")) for p in params):
             return
         # Validated already (the schema's on-set callback); the executor runs this between
         # ticks, so the next period solves with the new values.
         self.mpc = read_params(self, MpcParams, "mpc.")
         bounds = read_params(self, InputBounds, "model.input_bounds.")
-        self.controller.retune(self.mpc, bounds)
+        self.controller.retune(self.mpc, bounds, read_params(self, LatencyParams, "model.latency."))
         self.model = self.controller.model
         self.get_logger().info("parameters changed: " + ", ".join(p.name for p in params))
 
@@ -264,7 +256,7 @@ class NmpcControllerNode(Node):
         cmd.header.stamp, cmd.header.frame_id = stamp, "ardrone_base_link"
         cmd.twist.linear.z, cmd.twist.angular.x, cmd.twist.angular.y, cmd.twist.angular.z = (float(v) for v in u)
         self.cmd_pub.publish(cmd)
-        # what flew until now, and what the drone flies from mpc.horizon.command_latency_s on
+        # what flew until now, and what the drone flies from model.latency.command_s on
         self.controller.u_previous, self.controller.u_applied = self.sent.copy(), np.array(u, dtype=float)
         self.sent = np.array(u, dtype=float)
         out = None

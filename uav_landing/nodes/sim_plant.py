@@ -3,7 +3,28 @@
 The node owns time. A wall timer (``TICK_S``; never sim time) advances the :class:`Plant` by
 whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (every
 ``clock_rate_hz``), the sensor messages that fell due and the ground truth (every
-``truth_rate_hz``), all stamped with the plant's time.
+``truth_rate_hz``), all stamped with the plant's time (``stamp_clock``, below).
+
+- Latency (``model_latency``, default on; free run only): each sensor message (IMU, altitude,
+  velocity, the camera's image with its camera_info) is stamped with its capture time, the
+  plant time it was sampled (the image rendered from the state then), but goes out only once
+  the plant reaches capture + ``model.latency.<stream>_s`` + a jitter drawn per message,
+  uniform in [0, ``sim.latency.<stream>_jitter_s``] (:mod:`uav_landing.sim.delay`: one generator
+  per stream, seeded by the scenario's seed). The streams interleave out of capture order, as
+  the drone's Wi-Fi makes them, but each keeps its own order. Each command (cmd_vel, land,
+  reset) acts ``model.latency.command_s`` + a jitter in [0, ``sim.latency.command_jitter_s``]
+  after it arrives, never before an earlier one, in place of the scenario's
+  ``disturbances.latency_s`` (uav-landing-sim's). ``model.latency.*`` are read-only parameters
+  with the installed ardrone_pioneer.yaml's values as defaults, so that one
+  ``/**: model: latency:`` in a parameter file sets the plant and nmpc_controller alike.
+  Lockstep flies no latency (its contract, below: a period's command flies from the period's
+  start, and the sensors of the start are out while it waits); commands there still take the
+  scenario's ``disturbances.latency_s``, as without ``model_latency``.
+- Stamps (``stamp_clock``): ``sim`` (default) stamps the plant's time and publishes it on
+  ``/clock``. ``wall`` stamps as a driver on the hardware does, with the system clock: its
+  reading at the plant's t = 0 plus the plant's time, and publishes no ``/clock`` (the graph
+  then runs without use_sim_time). It needs a free run at real_time_factor 1; a machine too
+  slow for that stamps ever later than the wall clock (a throttled warning says by how much).
 
 - Free run (``lockstep`` false): each tick advances ``real_time_factor`` times the wall time
   elapsed since the last tick (at most ``MAX_CATCH_UP_S`` of sim time per tick);
@@ -49,16 +70,19 @@ emergency toggle; for good); ``/ardrone/land`` commands zdot = -0.3 m/s and igno
 then on: the flight ends at the first contact (the plant's judgement), and the motors are cut
 there; ``/ardrone/takeoff`` is logged only (the scenario starts airborne). When the plant reports
 an outcome, ``/sim/outcome`` goes out once and the node stops advancing: JSON with kind, time and
-reason, the scenario's start on the plant clock (``start_time_s``), ``min_clearance_m`` and
-``motors_off_time_s`` as uav-landing-sim reports them, and the touchdown figures
-(:func:`touchdown_metrics`). Times are scenario time (since the start) unless named otherwise.
+reason, the scenario's start on the stamps' clock (``start_time_s``: the plant's time, or
+with ``stamp_clock`` wall the wall clock), ``min_clearance_m`` and ``motors_off_time_s`` as
+uav-landing-sim reports them, and the touchdown figures (:func:`touchdown_metrics`). Times are
+scenario time (since the start) unless named otherwise.
 
-Model values come from the package's ardrone_pioneer.yaml (file, not parameters); ``sim.*`` and
-``sensors.*`` are declared from their schemas with sim.yaml / estimators.yaml as defaults.
+Model values come from the package's ardrone_pioneer.yaml (file, not parameters), all but
+``model.latency.*``; those, ``sim.*`` and ``sensors.*`` are declared from their schemas with
+ardrone_pioneer.yaml / sim.yaml / estimators.yaml as defaults.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -80,8 +104,10 @@ from uav_landing.geometry import euler_to_R
 from uav_landing.models.camera import CameraModel
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, quaternion_xyzw,
                                       spin_node, ThrottledWarner)
-from uav_landing.params import SensorParams, SimParams, config_dir, load_model_params, read_ros_yaml
+from uav_landing.params import (LatencyParams, ParameterError, SensorParams, SimParams, config_dir, latency_problem,
+                                load_model_params, read_ros_yaml)
 from uav_landing.sim.closed_loop import touchdown_metrics
+from uav_landing.sim.delay import DelayQueue, StreamDelays
 from uav_landing.sim.plant import Plant
 from uav_landing.sim.render import render_camera_image
 from uav_landing.sim.scenario import load_scenario, scenarios_dir
@@ -93,6 +119,9 @@ MAX_CATCH_UP_S = 0.1
 HOLD_TICK_TIMEOUT_S = 1.0  # wall time: a hold waiting this long for a tick runs freely again
 LAND_ZDOT = -0.3
 BASE, CAM, WORLD, ROBOT = "ardrone_base_link", "ardrone_base_frontcam", "odom", "pioneer/base_link"
+STAMP_CLOCKS = ("sim", "wall")
+WALL_LAG_WARN_S = 0.1  # stamp_clock wall: a plant this far behind the wall clock stamps its messages late
+STREAM_OF = {ImuReading: "imu", AltitudeReading: "altitude", VelocityReading: "velocity"}
 
 
 def _stamp(t: float):
@@ -161,7 +190,22 @@ class SimPlant(Node):
             description="[s] wall time start_when_subscribed waits at most; then the sim starts "
                         "anyway, with a warning naming what was missing",
             floating_point_range=[float_range(0.0, 3600.0)], **ro))
+        self.declare_parameter("model_latency", True, ParameterDescriptor(
+            description="in free run, fly the drone's latencies (model.latency.*, jittered by "
+                        "sim.latency.*): a sensor message goes out its stream's latency after its "
+                        "capture, stamped with the capture time, and a command acts "
+                        "model.latency.command_s after it arrives (in place of the scenario's "
+                        "disturbances.latency_s). Lockstep never does: a period's command flies from "
+                        "the period's start, and the sensors of its start are out when it waits", **ro))
+        self.declare_parameter("stamp_clock", "sim", ParameterDescriptor(
+            description="the clock of every stamp: 'sim', the plant's time, published on /clock; "
+                        "'wall', as a driver on the hardware stamps: the wall clock at the plant's "
+                        "t = 0 plus the plant's time, and no /clock (needs lockstep false and "
+                        "real_time_factor 1)", additional_constraints="one of " + ", ".join(STAMP_CLOCKS), **ro))
         sim = declare_from_schema(self, SimParams, "sim.", read_ros_yaml(config_dir() / "sim.yaml", NAME).get("sim", {}), ["sim"])
+        model_file = config_dir() / "ardrone_pioneer.yaml"
+        latency: LatencyParams = declare_from_schema(self, LatencyParams, "model.latency.", read_ros_yaml(
+            model_file, NAME).get("model", {}).get("latency", {}), ["model.latency"])
         sensors = declare_from_schema(self, SensorParams, "sensors.", read_ros_yaml(
             config_dir() / "estimators.yaml", NAME).get("sensors", {}), ["sensors"])
         self.limits: DriverLimits = declare_from_schema(self, DriverLimits, "limits.", {}, ["limits"])
@@ -170,9 +214,37 @@ class SimPlant(Node):
         self.lockstep = bool(g("lockstep"))
         self.holding = bool(g("hold_until_command"))
         self.render = bool(g("render_camera"))
+        self.stamp_clock = str(g("stamp_clock"))
+        if self.stamp_clock not in STAMP_CLOCKS:
+            raise ParameterError(f"parameter 'stamp_clock': {self.stamp_clock!r} is not one of {', '.join(STAMP_CLOCKS)}")
+        if self.stamp_clock == "wall" and (self.lockstep or self.rtf != 1.0):
+            raise ParameterError(f"parameter 'stamp_clock': 'wall' stamps with the wall clock, so the plant must keep "
+                                 f"its pace: it needs lockstep false and real_time_factor 1 (got lockstep "
+                                 f"{str(self.lockstep).lower()}, real_time_factor {self.rtf:g})")
         scenario = load_scenario(g("scenario"))
-        self.plant = Plant(scenario, load_model_params(config_dir() / "ardrone_pioneer.yaml"), sim)
+        model = load_model_params(model_file)
+        problem = latency_problem(latency.command_s, model.dt)
+        if problem:
+            raise ParameterError(problem)
+        self.plant = Plant(scenario, dataclasses.replace(model, latency=latency), sim)
         self.sensors = SimulatedSensors.for_plant(self.plant, sensors)
+        # Lockstep keeps its contract (see the module docstring): no latency, no jitter.
+        self.latency_on = bool(g("model_latency")) and not self.lockstep
+        j = sim.latency
+        if self.latency_on:
+            delays = StreamDelays({"imu": latency.imu_s, "altitude": latency.altitude_s, "velocity": latency.velocity_s,
+                                   "camera": latency.camera_s, "command": latency.command_s},
+                                  {"imu": j.imu_jitter_s, "altitude": j.altitude_jitter_s, "velocity": j.velocity_jitter_s,
+                                   "camera": j.camera_jitter_s, "command": j.command_jitter_s}, scenario.seed)
+            if scenario.disturbances.latency_s > 0.0:
+                self.get_logger().info(f"commands act model.latency.command_s = {latency.command_s:g} s (+ up to "
+                                       f"{j.command_jitter_s:g} s) after they arrive, not the scenario's "
+                                       f"disturbances.latency_s = {scenario.disturbances.latency_s:g} s")
+        else:
+            delays = StreamDelays(dict.fromkeys(("imu", "altitude", "velocity", "camera", "command"), 0.0))
+        self.delays = delays
+        self.outbox = DelayQueue(delays)
+        self._t0_stamp = 0.0  # stamp of the plant's t = 0 (stamp_clock wall: the wall clock then)
         mp = self.plant.model_params
         self.n_period = max(1, round(mp.dt * sim.rate_hz))
         self.n_clock = self._divisor(sim.rate_hz, float(g("clock_rate_hz")), "clock_rate_hz")
@@ -201,7 +273,8 @@ class SimPlant(Node):
         self.n_cmd_vel = 0  # received while the ticks carry the commands
 
         pub = lambda t, name, q=SENSOR_QOS: self.create_publisher(t, name, q)  # noqa: E731
-        self.clock_pub = pub(Clock, "/clock", COMMAND_QOS)
+        # on the wall clock a /clock would only mislead: the graph runs on system time, as on the hardware
+        self.clock_pub = pub(Clock, "/clock", COMMAND_QOS) if self.stamp_clock == "sim" else None
         self.imu_pub, self.alt_pub = pub(Imu, "/ardrone/imu"), pub(Range, "/ardrone/altitude")
         self.vel_pub = pub(TwistStamped, "/ardrone/velocity")
         self.image_pub, self.info_pub = pub(Image, "/ardrone/front/image_raw"), pub(CameraInfo, "/ardrone/front/camera_info")
@@ -218,7 +291,7 @@ class SimPlant(Node):
         self._waiting_for = self._parse_wait_for(list(wait_for.value or []))
         self._wait_until = time.monotonic() + float(g("start_wait_timeout_s"))
         if not self._waiting_for:
-            self._publish_step()  # t = 0
+            self._start()
         else:
             self.get_logger().info("waiting for subscribers before the start: " + self._missing_subscribers())
         self.create_timer(TICK_S, self._tick)  # the node's clock: wall time (never use_sim_time here)
@@ -256,8 +329,14 @@ class SimPlant(Node):
             self.get_logger().info("every subscriber is there: the sim starts")
         self._waiting_for = {}
         self._last_wall = None  # no catch-up for the wait
-        self._publish_step()  # t = 0
+        self._start()
         return False
+
+    def _start(self) -> None:
+        """t = 0: fix the stamps' origin and publish the first step."""
+        if self.stamp_clock == "wall":
+            self._t0_stamp = time.time()
+        self._publish_step()
 
     # -- commands ----------------------------------------------------------------------------
     @property
@@ -292,8 +371,12 @@ class SimPlant(Node):
         elif self.lockstep:
             self._pending = u_q
         else:
-            self.plant.send(np.array(u_q), self.plant.t_scenario)
+            self.plant.send(np.array(u_q), self.plant.t_scenario, self._command_latency())
         return True
+
+    def _command_latency(self) -> float | None:
+        """How long after its arrival the next command acts; None: the scenario's disturbances.latency_s."""
+        return self.delays.draw("command") if self.latency_on else None
 
     def _on_tick_message(self, msg: TwistStamped) -> None:
         self._ticks_seen = True
@@ -312,13 +395,13 @@ class SimPlant(Node):
         if not self.motors_cut and self.outcome is None:
             self.motors_cut = True
             self.holding = False
-            self.plant.cut_motors(self.plant.t_scenario)
+            self.plant.cut_motors(self.plant.t_scenario, self._command_latency())
             self.get_logger().info(f"reset: motors off at t = {self.plant.t:.3f} s")
 
     def _on_land(self, _msg: Empty) -> None:
         if not (self.motors_cut or self.landing) and self.outcome is None:
             self.landing, self.holding = True, False
-            self.plant.send(np.array([LAND_ZDOT, 0.0, 0.0, 0.0]), self.plant.t_scenario)
+            self.plant.send(np.array([LAND_ZDOT, 0.0, 0.0, 0.0]), self.plant.t_scenario, self._command_latency())
             self.get_logger().info(f"land at t = {self.plant.t:.3f} s: descending at {-LAND_ZDOT} m/s until contact")
 
     # -- time --------------------------------------------------------------------------------
@@ -377,6 +460,11 @@ class SimPlant(Node):
             if outcome is not None:
                 self._finish(outcome)
                 return
+        if self.stamp_clock == "wall":
+            lag = time.time() - self._stamp_s(self.plant.t)
+            if lag > WALL_LAG_WARN_S:
+                self.warner.warn("wall-lag", f"the plant runs {lag:.2f} s behind the wall clock (a machine too "
+                                             "slow for real time): its stamps are that much older than the wall clock")
 
     def _finish(self, outcome) -> None:
         self.outcome = outcome
@@ -385,7 +473,7 @@ class SimPlant(Node):
             self.plant.cut_motors(self.plant.t)  # at contact (the node stops advancing anyway)
         plant = self.plant
         report = {"kind": outcome.kind, "time": outcome.time_s, "reason": outcome.reason,
-                  "start_time_s": plant.i0 * plant.h, "min_clearance_m": plant.min_clearance,
+                  "start_time_s": self._stamp_s(plant.i0 * plant.h), "min_clearance_m": plant.min_clearance,
                   "motors_off_time_s": plant.motors_off_time,
                   **touchdown_metrics(plant.scenario, plant.model_params, outcome, plant.x_q, plant.x_m)}
         self.outcome_pub.publish(String(data=json.dumps(report)))
@@ -399,15 +487,45 @@ class SimPlant(Node):
             raise ValueError(f"{name} {wanted_hz:g} Hz does not divide sim.rate_hz {rate_hz:g} Hz")
         return n
 
+    def _stamp_s(self, t: float) -> float:
+        """The stamp [s] of plant time t on the stamp_clock."""
+        return self._t0_stamp + t
+
     def _publish_step(self) -> None:
+        """Publish what the step that just ended produced: /clock, the truth, and the sensor messages
+        captured now into the outbox, from which every message that fell due goes out."""
         plant, t = self.plant, self.plant.t
-        stamp = _stamp(t)
+        stamp_t = self._stamp_s(t)
         if self.tick_topic and plant.i % self.n_period == 0 and (
                 plant.i > plant.i0 or (self.holding and self._ticks_seen)):
             self._waiting_tick, self._ticked = True, False  # before its /clock: the tick comes after
-        if plant.i % self.n_clock == 0:
-            self.clock_pub.publish(Clock(clock=stamp))
+        if self.clock_pub is not None and plant.i % self.n_clock == 0:
+            self.clock_pub.publish(Clock(clock=_stamp(stamp_t)))
         for r in self.sensors.read_plant(plant):
+            self.outbox.push(STREAM_OF[type(r)], t, r)
+        self._release(t)
+        if plant.i % self.n_truth == 0:
+            x_q, x_m = plant.x_q, plant.x_m
+            R_q, R_m = euler_to_R(x_q[6:9]), euler_to_R(x_m[6:9])
+            self.quad_pub.publish(_odometry(stamp_t, BASE, x_q[0:3], R_q, R_q.T @ x_q[3:6], x_q[9:12]))
+            robot = _odometry(stamp_t, ROBOT, x_m[0:3], R_m, (plant.u_m[0], 0.0, 0.0), (0.0, 0.0, plant.u_m[1]))
+            self.platform_pub.publish(robot)
+            self.odom_pub.publish(robot)
+        if self.render and t >= self._next_cam - 1e-9:
+            self._next_cam = max(self._next_cam + self.cam_period, t)
+            # rendered from the state at its capture, however late it goes out
+            self.outbox.push("camera", t, self._camera_messages(_stamp(stamp_t)))
+            self._release(t)
+
+    def _release(self, t: float) -> None:
+        """Publish every held message due by plant time t, stamped with its capture time."""
+        for d in self.outbox.pop_due(t):
+            if d.stream == "camera":
+                img, info = d.payload
+                self.image_pub.publish(img)
+                self.info_pub.publish(info)
+                continue
+            r, stamp = d.payload, _stamp(self._stamp_s(d.t_capture))
             if isinstance(r, ImuReading):
                 m = Imu()
                 m.header.stamp, m.header.frame_id = stamp, BASE
@@ -427,18 +545,9 @@ class SimPlant(Node):
                 m.header.stamp, m.header.frame_id = stamp, BASE
                 m.twist.linear.x, m.twist.linear.y, m.twist.linear.z = (float(v) for v in r.v_body)
                 self.vel_pub.publish(m)
-        if plant.i % self.n_truth == 0:
-            x_q, x_m = plant.x_q, plant.x_m
-            R_q, R_m = euler_to_R(x_q[6:9]), euler_to_R(x_m[6:9])
-            self.quad_pub.publish(_odometry(t, BASE, x_q[0:3], R_q, R_q.T @ x_q[3:6], x_q[9:12]))
-            robot = _odometry(t, ROBOT, x_m[0:3], R_m, (plant.u_m[0], 0.0, 0.0), (0.0, 0.0, plant.u_m[1]))
-            self.platform_pub.publish(robot)
-            self.odom_pub.publish(robot)
-        if self.render and t >= self._next_cam - 1e-9:
-            self._next_cam = max(self._next_cam + self.cam_period, t)
-            self._publish_camera(stamp)
 
-    def _publish_camera(self, stamp) -> None:
+    def _camera_messages(self, stamp) -> tuple[Image, CameraInfo]:
+        """The front camera's image and camera_info now, stamped ``stamp``."""
         plant = self.plant
         P_p, R_p = plant.platform_pose()
         frame = render_camera_image(plant.x_q, P_p, R_p, plant.scenario.platform, self.camera,
@@ -452,8 +561,7 @@ class SimPlant(Node):
                           k=[float(v) for v in K.ravel()], r=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
                           p=[float(v) for v in np.hstack([K, np.zeros((3, 1))]).ravel()])
         info.header.stamp, info.header.frame_id = stamp, CAM
-        self.image_pub.publish(img)
-        self.info_pub.publish(info)
+        return img, info
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,7 +1,12 @@
 """``uav-landing-sim``: fly the NMPC through a scenario without ROS, print and save the figures.
 
     uav-landing-sim --scenario config/scenarios/paper.yaml [--params FILE ...]
-                    [--sim-params FILE] [--json OUT.json] [--plot OUT.png]
+                    [--sim-params FILE] [--latency-error S] [--json OUT.json] [--plot OUT.png]
+
+The controller knows the state and the command latency perfectly: it compensates the
+scenario's ``disturbances.latency_s``, the latency its plant flies, and not the parameter files'
+``model.latency.command_s`` (the hardware's, which sim_plant flies). ``--latency-error S`` has it
+compensate ``disturbances.latency_s + S`` instead.
 
 Exit code 0 when the drone landed, 1 when it crashed or timed out, 2 on bad input.
 """
@@ -17,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from uav_landing.params import ParameterError, config_dir, load_model_params, load_sim_params
-from uav_landing.sim.closed_loop import FlightResult, run
+from uav_landing.sim.closed_loop import FlightResult, controller_model, run
 from uav_landing.sim.scenario import ScenarioError, load_scenario
 
 PROG = "uav-landing-sim"
@@ -30,7 +35,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Closed-loop landing simulation without ROS (perfect state feedback).")
+    p = _Parser(prog=PROG, description="Closed-loop landing simulation without ROS (perfect state feedback, "
+                                       "and the scenario's command latency known to the controller).")
     p.add_argument("--scenario", required=True, type=Path, metavar="FILE",
                    help="scenario YAML (see config/scenarios/)")
     p.add_argument("--params", nargs="+", action="extend", type=Path, metavar="FILE",
@@ -38,6 +44,11 @@ def _parser() -> argparse.ArgumentParser:
                         "(default: config/ardrone_pioneer.yaml)")
     p.add_argument("--sim-params", type=Path, metavar="FILE",
                    help="the plant's parameters (default: config/sim.yaml)")
+    p.add_argument("--latency-error", type=float, default=0.0, metavar="S",
+                   help="the controller compensates a command latency of the scenario's "
+                        "disturbances.latency_s + S seconds (default 0: exactly the plant's; the "
+                        "parameter files' model.latency.command_s is not used here); the sum must "
+                        "be >= 0 and shorter than model.dt")
     p.add_argument("--json", type=Path, metavar="OUT", help="write the metrics as JSON")
     p.add_argument("--plot", type=Path, metavar="OUT.png", help="write a PNG of the flight")
     return p
@@ -156,7 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         base = load_model_params(param_paths)
         sim_params = load_sim_params([*param_paths, sim_path])
-        model_params = scenario.model_params(base)
+        model_params = controller_model(scenario, base, args.latency_error)
 
         from uav_landing.nmpc import NmpcController  # the heavy part, once the input is known good
 

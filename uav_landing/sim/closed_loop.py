@@ -5,12 +5,18 @@ x_q, x_m and the robot's current u_m, and returns u_q(1); the plant flies, durin
 [t_k, t_k + dt), the command returned at the previous period (the start's trim command at
 k = 0). A complete output (K_opt = 0 and, once mpc.horizon.touchdown_hold_s of periods have flown
 the last command on, status complete) cuts the motors at t_k, and the controller is not called
-again. Each command
-takes effect ``disturbances.latency_s`` after it is issued. The flight stops at its outcome.
+again. Each command takes effect ``disturbances.latency_s`` after it is issued. The flight stops
+at its outcome.
+
+The controller knows that latency as it knows the state, perfectly: :func:`controller_model`
+gives it ``model.latency.command_s`` = the scenario's ``disturbances.latency_s`` (plus a
+deliberate ``latency_error_s``, uav-landing-sim's ``--latency-error``), whatever the parameter
+files say; their value is the hardware's, which sim_plant flies through the node graph.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -20,7 +26,7 @@ import numpy as np
 from uav_landing.control import LandingController, contact_after_plan
 from uav_landing.geometry import R_to_euler, euler_to_R, rotation_angle
 from uav_landing.models import CameraModel, PlatformGeometry
-from uav_landing.params import ModelParams, SimParams
+from uav_landing.params import ModelParams, ParameterError, SimParams, latency_problem
 from uav_landing.models.mobile_robot import marker_corners
 from uav_landing.sim.plant import Outcome, Plant
 from uav_landing.sim.scenario import Scenario
@@ -148,12 +154,30 @@ def touchdown_metrics(scenario: Scenario, model_params: ModelParams, outcome: Ou
     }
 
 
+def controller_model(scenario: Scenario, base: ModelParams, latency_error_s: float = 0.0) -> ModelParams:
+    """The model a controller flies ``scenario`` with in :func:`run`: the scenario's platform, and
+    as command latency the one the plant flies (``disturbances.latency_s``) plus ``latency_error_s``.
+
+    Raises ParameterError when that latency is negative or not shorter than ``base.dt``.
+    """
+    truth = scenario.disturbances.latency_s
+    command_s = truth + latency_error_s
+    where = f"(disturbances.latency_s {truth:g} s + a latency error of {latency_error_s:g} s)"
+    if not (math.isfinite(command_s) and command_s >= 0.0):
+        raise ParameterError(f"the controller's command latency {command_s:g} s is negative {where}")
+    problem = latency_problem(command_s, base.dt)
+    if problem:
+        raise ParameterError(f"{problem} {where}")
+    model = scenario.model_params(base)
+    return dataclasses.replace(model, latency=dataclasses.replace(model.latency, command_s=command_s))
+
+
 def run(scenario: Scenario, model_params: ModelParams, sim_params: SimParams,
         controller: LandingController, *, record_every: int = 1) -> FlightResult:
     """Fly ``controller`` through ``scenario`` until it lands, crashes or times out.
 
     ``model_params`` are the nominal ones (the plant applies the scenario's platform and
-    ``sim_params.mismatch`` itself); pass the controller ``scenario.model_params(base)``.
+    ``sim_params.mismatch`` itself); pass the controller ``controller_model(scenario, base)``.
     Raises ValueError on a non-finite or ill-shaped command, or a control period that is not
     a whole number of physics steps.
     """

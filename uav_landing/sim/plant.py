@@ -282,19 +282,26 @@ class Plant:
     def motors_on(self) -> bool:
         return self.u_applied is not None
 
-    def _effective_step(self, t_issue: float) -> int:
-        return math.ceil((t_issue + self.latency_s) / self.h - 1e-9) + self.i0
+    def _effective_step(self, t_issue: float, latency_s: float | None) -> int:
+        delay = self.latency_s if latency_s is None else latency_s
+        if not (math.isfinite(delay) and delay >= 0.0):
+            raise ValueError(f"a command latency must be finite and >= 0, got {delay!r}")
+        step = math.ceil((t_issue + delay) / self.h - 1e-9) + self.i0
+        # The link keeps the commands' order: a command held up longer delays the ones after it
+        # rather than letting them overtake it.
+        return max(step, self._queue[-1][0]) if self._queue else step
 
-    def send(self, u_q: np.ndarray, t_issue: float) -> None:
-        """Command u_q, issued at t_issue (scenario time); it takes effect latency_s later (the previous one holds)."""
+    def send(self, u_q: np.ndarray, t_issue: float, latency_s: float | None = None) -> None:
+        """Command u_q, issued at t_issue (scenario time); it takes effect ``latency_s`` later (None:
+        the scenario's ``disturbances.latency_s``), not before an earlier command; the previous one holds."""
         if self._cut:
             raise RuntimeError("the motors were cut: they stay off")
-        self._queue.append((self._effective_step(t_issue), np.array(u_q, dtype=float)))
+        self._queue.append((self._effective_step(t_issue, latency_s), np.array(u_q, dtype=float)))
 
-    def cut_motors(self, t_issue: float) -> None:
-        """Motors off from t_issue + latency_s (scenario time), for good."""
+    def cut_motors(self, t_issue: float, latency_s: float | None = None) -> None:
+        """Motors off from t_issue + ``latency_s`` (scenario time; None: the scenario's), for good."""
         self._cut = True
-        self._queue.append((self._effective_step(t_issue), None))
+        self._queue.append((self._effective_step(t_issue, latency_s), None))
 
     def platform_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """P_p and R_p now (shared by the checks of a step: do not modify them)."""
