@@ -173,6 +173,21 @@ def test_a_failed_period_flies_the_shifted_plan_then_hovers(controller, monkeypa
     assert np.all(controller.step(x_q, x_m, u_m).u_q == 0.0)
 
 
+def test_periods_flown_without_a_solve_count_the_horizon_down(controller):
+    # A caller whose solve overran its period flew the plan's own inputs meanwhile: the next
+    # solve searches around the horizon that is left, from the plan shifted as far.
+    x_q, x_m, u_m = paper_like_start(controller)
+    controller.reset(x_q, x_m, u_m, np.zeros(4))
+    controller.step(x_q, x_m, u_m)
+    K, U = controller.K_mean, controller.plan.U.copy()
+    controller.advance(2)
+    assert controller.K_mean == K - 2 and controller.plan.K == controller.plan.U.shape[0] == U.shape[0] - 2
+    np.testing.assert_array_equal(controller.plan.U, U[2:])
+    assert controller._candidates() == [K - 3, K - 2, K - 1]
+    controller.advance(0)
+    assert controller.K_mean == K - 2
+
+
 @pytest.mark.parametrize("field, index", [("x_q", 7), ("x_m", 0), ("u_m", 1)])
 def test_non_finite_inputs_never_reach_the_solver_or_the_drone(controller, monkeypatch, field, index):
     x_q, x_m, u_m = paper_like_start(controller)

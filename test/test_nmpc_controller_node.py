@@ -61,10 +61,13 @@ def platform_msgs(t, x_m, u_m, input_std=(0.01, 0.01)):
 
 
 class Rig(ProbeRig):
-    def __init__(self, context):
+    def __init__(self, context, background=False):
+        # The probe steps sim time one period at a time, faster or slower than a solve: each tick
+        # solves before the next (solve_in_background false) unless a test is about that.
         self.node = NmpcControllerNode(context=context, parameter_overrides=[
             Parameter("use_sim_time", Parameter.Type.BOOL, True),
-            Parameter("mpc.solver.jit", Parameter.Type.BOOL, False)])
+            Parameter("mpc.solver.jit", Parameter.Type.BOOL, False),
+            Parameter("solve_in_background", Parameter.Type.BOOL, background)])
         self.probe = p = Node("nmpc_probe", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)

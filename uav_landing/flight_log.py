@@ -57,6 +57,9 @@ def _odom_row(m) -> tuple:
 class FlightLog:
     """The graph's messages of one flight, reduced to what the figures need."""
 
+    topics: dict[str, str] = TOPICS
+    """What a harness feeds it (a subclass that reads more topics extends this)."""
+
     def __init__(self) -> None:
         self.truth_q: list[tuple] = []
         """Rows (t, P, quaternion xyzw, body velocity, body rates, height std) of
@@ -70,6 +73,7 @@ class FlightLog:
         self.status: list[tuple[float, str]] = []
         """(plant time when received, state) of /uav_landing/status."""
         self.solve_ms: list[float] = []
+        self.iterations: list[int] = []  # solver iterations of every candidate of a flying period
         self.plan_ticks: list[tuple[float, int]] = []
         """(stamp, K_opt) of /diagnostics while flying: the controller's periods."""
         self.markers: list[float] = []
@@ -114,7 +118,9 @@ class FlightLog:
             # a period that hovered on stale estimates repeats the last K_opt: no plan of its own
             if "K_opt" in values and not values.get("stale_reason"):
                 try:
-                    self.plan_ticks.append((stamp_s(m.header.stamp), int(values["K_opt"])))
+                    # the period the plan was made at, which a background solve reports a tick later
+                    t = float(values["plan_stamp_s"]) if values.get("plan_stamp_s") else stamp_s(m.header.stamp)
+                    self.plan_ticks.append((t, int(values["K_opt"])))
                 except ValueError:
                     pass
             try:
@@ -123,6 +129,10 @@ class FlightLog:
                 continue
             if math.isfinite(v):
                 self.solve_ms.append(v)
+                try:
+                    self.iterations.append(int(values.get("iterations", "")))
+                except ValueError:
+                    pass
 
     def _on_outcome(self, m) -> None:
         try:

@@ -247,7 +247,8 @@ def replay(bag: Path, controller: bool = True, reader: Any = None,
                     # started where the flight started: the operator's decision is in the bag, and a
                     # replayed UKF 2 that began at a later marker pose may not look settled yet
                     ctrl = NmpcControllerNode(context=context, parameter_overrides=[
-                        *sim, Parameter("mpc.solver.jit", value=False),
+                        # the replay's clock waits for nothing: each tick solves before the next
+                        *sim, Parameter("mpc.solver.jit", value=False), Parameter("solve_in_background", value=False),
                         Parameter("start_max_input_std", value=[1e3, 1e3])])
                     nodes.append(ctrl)
             except (ParameterError, ParameterException, ValueError) as exc:

@@ -202,6 +202,19 @@ class NmpcController:
         return ControlOutput(u_next, best.K, "ok", self._ms(t0), best.iterations, total_iterations,
                              best.cost, best.X, candidates)
 
+    def advance(self, periods: int) -> None:
+        """Account for ``periods`` control periods that flew without a solve (a caller whose
+        solve overran sent the plan's own inputs meanwhile): the plan, the horizon's countdown
+        and the warm starts move on by as many periods, as if each had been a fallback."""
+        if periods <= 0 or self.done:
+            return
+        for _ in range(periods):
+            if self.plan is not None:
+                self.plan = self.plan.shifted()
+        # last period's candidates are guesses for one period later only; the shifted plan serves
+        self._previous = {}
+        self.K_mean = max(self.K_mean - periods, 0)
+
     # -- helpers ---------------------------------------------------------------------------
     def _touched_down(self, **figures) -> ControlOutput:
         """A period after K_opt = 0: the last command again while the hold lasts, then complete.

@@ -49,10 +49,11 @@ from std_msgs.msg import Int32, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from uav_landing.control import TOUCHDOWN
+from uav_landing.control import TOUCHDOWN, ControlOutput
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
+from uav_landing.nmpc.scheduler import PeriodScheduler
 from uav_landing.nodes.common import (COMMAND_QOS, FLYING, SENSOR_QOS, declare_from_schema, float_range,
                                       read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.nodes.rviz import LandingMarkers
@@ -118,18 +119,22 @@ class NmpcControllerNode(Node):
                         "are at most these: a landing flown on an unsettled robot velocity coasts "
                         "through the marker loss with it (0.05 m/s off is 5 cm at touchdown). The estimate starts at "
                         "0.5 m/s and settles near 0.05 within about 1.5 s of marker poses"))
+        self.declare_parameter("solve_in_background", True, ParameterDescriptor(
+            read_only=True, description="solve beside the executor: every tick publishes its command on "
+                        "time and a solve that overruns its period is replaced by the newest plan's own "
+                        "input (as on hardware); false: the tick waits for its solve (a lockstep "
+                        "simulation, whose plant waits for the tick)"))
         self.input_std = (math.inf, math.inf)
         self.controller = NmpcController(self.model, self.mpc)
+        self.scheduler = PeriodScheduler(self.controller, bool(self.get_parameter("solve_in_background").value))
+        self._t0: float | None = None  # node clock at the first tick: period k starts at t0 + k dt
         self.quad_model = QuadrotorModel.from_params(self.model)
         self.K_max = self.mpc.horizon.K_max
         self.warner = ThrottledWarner(self.get_logger().warning)
         self.state = "IDLE"
         self.est: dict[str, tuple[float, np.ndarray]] = {}  # stream -> (stamp [s], value)
         self.dropped = {s: 0 for s in STREAMS}
-        self.last = None  # the last ControlOutput
-        # u_q(1) of the last solve: it is meant for the next period (the OCP flies u_q(0), the
-        # command already applied, during this one), so it is sent at the next tick, not now.
-        self.pending: np.ndarray | None = None
+        self.last = None  # the newest ControlOutput
         self.sent = HOVER.copy()  # the command published at the last tick: what flies until this one
 
         self.cmd_pub = self.create_publisher(TwistStamped, "/uav_landing/command", COMMAND_QOS)
@@ -156,7 +161,8 @@ class NmpcControllerNode(Node):
         # ticks, so the next period solves with the new values.
         self.mpc = read_params(self, MpcParams, "mpc.")
         bounds = read_params(self, InputBounds, "model.input_bounds.")
-        self.controller.retune(self.mpc, bounds, read_params(self, LatencyParams, "model.latency."))
+        with self.scheduler.locked():
+            self.controller.retune(self.mpc, bounds, read_params(self, LatencyParams, "model.latency."))
         self.model = self.controller.model
         self.get_logger().info("parameters changed: " + ", ".join(p.name for p in params))
 
@@ -218,20 +224,23 @@ class NmpcControllerNode(Node):
         if self.state in FLYING:
             reason = f"already flying ({self.state})"
         if reason is None:
+            self.scheduler.drop()
             try:
-                self.controller.reset(*self._estimates(), HOVER)  # the cold solve, while hovering
+                with self.scheduler.locked():
+                    self.controller.reset(*self._estimates(), HOVER)  # the cold solve, while hovering
             except ValueError as exc:
                 reason = str(exc)
         res.success, res.message = reason is None, reason or "started: APPROACH"
         if reason is None:
-            self.state, self.last, self.pending = "APPROACH", None, None
+            self.state, self.last = "APPROACH", None
             self.get_logger().info("manoeuvre started")
         else:
             self.get_logger().warning(f"~/start refused: {reason}")
         return res
 
     def _on_abort(self, _req, res: Trigger.Response) -> Trigger.Response:
-        self.state, self.pending = "ABORT", None
+        self.state = "ABORT"
+        self.scheduler.drop()
         self.get_logger().warning("aborted: hover (the bridge lands)")
         res.success, res.message = True, "ABORT: hover"
         return res
@@ -239,36 +248,37 @@ class NmpcControllerNode(Node):
     # -- the period --------------------------------------------------------------------------
     def _tick(self) -> None:
         now = self.get_clock().now()
-        stamp = now.to_msg()
+        stamp, now_s = now.to_msg(), now.nanoseconds * 1e-9
+        if self._t0 is None:
+            self._t0 = now_s
+        k = int(round((now_s - self._t0) / self.model.dt))  # rcl timers skip the periods they miss
         ages = self._ages()
         reason = self._stale_reason(ages)
-        flying = self.state in FLYING and reason is None
         if self.state in FLYING and reason is not None:
             self.warner.warn("stale", f"hovering in {self.state}: {reason}")
-            self.pending = None
-        # The command of this period goes out first, before the solve: it is what the previous
-        # solve planned for now (its u_q(1)), which the OCP below fixes as u_q(0). Publishing it
-        # only after the solve (tens of ms), or sending the new u_q(1) at once (a period
-        # early), flies every command late or early, and the loop does not survive either.
-        u = self.pending if flying and self.pending is not None else HOVER
-        estimates = self._estimates(self.sent) if flying else None  # predicted with what flew since the last tick
+            self.scheduler.drop()
+        if self.scheduler.error:
+            self.warner.warn("solve", f"a solve failed: {self.scheduler.error}")
+        # The command of this period goes out first: what the newest plan has for it (u_q(1) of
+        # the previous tick's solve, which that solve fixed as this period's u_q(0) only when it
+        # finished in time), before anything else is computed. Published after a solve, or the
+        # new u_q(1) sent at once (a period early), every command flies late or early, and the
+        # loop does not survive either.
+        u, out = self.scheduler.command(k)
+        self._take(out)
+        flying = self.state in FLYING and reason is None
+        u = u if flying and u is not None else HOVER
         cmd = TwistStamped()
         cmd.header.stamp, cmd.header.frame_id = stamp, "ardrone_base_link"
         cmd.twist.linear.z, cmd.twist.angular.x, cmd.twist.angular.y, cmd.twist.angular.z = (float(v) for v in u)
         self.cmd_pub.publish(cmd)
         # what flew until now, and what the drone flies from model.latency.command_s on
-        self.controller.u_previous, self.controller.u_applied = self.sent.copy(), np.array(u, dtype=float)
-        self.sent = np.array(u, dtype=float)
-        out = None
-        self.pending = None
+        flown, self.sent = self.sent, np.array(u, dtype=float)
         if flying:
-            out = self.last = self.controller.step(*estimates)
-            if out.complete:
-                self.state = "COMPLETE"
-            else:
-                self.pending = np.array(out.u_q, dtype=float)
-                if out.K_opt < self.K_max:
-                    self.state = "LANDING"
+            # predicted to the tick with what flew since the last one; u_q(0) is what was just sent
+            self.scheduler.solve(k, *self._estimates(flown), flown, self.sent)
+            if not self.scheduler.background:
+                out = out or self._take(self.scheduler.command(k)[1])
         self.status_pub.publish(String(data=self.state))
         if out is not None or self.state == "COMPLETE":
             self.horizon_pub.publish(Int32(data=int(out.K_opt) if out is not None else 0))
@@ -282,10 +292,22 @@ class NmpcControllerNode(Node):
                 ps.pose.orientation.w = 1.0
                 path.poses.append(ps)
         self.plan_pub.publish(path)
-        if all(k in self.est for k in STREAMS):
+        # RViz's picture is built and sent only to someone who draws it (a fifth of an idle tick)
+        if self.markers_pub.get_subscription_count() > 0 and all(k_ in self.est for k_ in STREAMS):
             x_q, x_m, _ = self._estimates()
             self.markers_pub.publish(self.markers.build(stamp, x_q, x_m, None if out is None else out.plan))
         self._diagnose(stamp, ages, reason, out)
+
+    def _take(self, out: ControlOutput | None) -> ControlOutput | None:
+        """A solve's output, newly finished: the state machine moves on with it."""
+        if out is None or self.state not in FLYING:
+            return None
+        self.last = out
+        if out.complete:
+            self.state = "COMPLETE"
+        elif out.K_opt < self.K_max:
+            self.state = "LANDING"
+        return out
 
     def _diagnose(self, stamp, ages, reason, out) -> None:
         st = DiagnosticStatus(name=f"{NAME}: NMPC", hardware_id="ardrone")
@@ -302,6 +324,10 @@ class NmpcControllerNode(Node):
             ("solve_ms", f"{last.solve_ms:.1f}" if last else "nan"),
             ("K_opt", last.K_opt if last else ""), ("cost", f"{last.cost:.4g}" if last else "nan"),
             ("solver_status", last.status if last else ""),
+            ("overruns", self.scheduler.overruns),
+            # the period the reported solve planned from (a background solve is reported a tick later)
+            ("plan_stamp_s", "" if self.scheduler.reported_tick is None or self._t0 is None
+             else f"{self._t0 + self.scheduler.reported_tick * self.model.dt:.6f}"),
             ("iterations", last.iterations if last else 0),
             *((f"age_{s}_s", f"{a:.3f}") for s, a in ages.items()),
             ("dropped", ", ".join(f"{s}: {n}" for s, n in self.dropped.items())),
@@ -309,6 +335,12 @@ class NmpcControllerNode(Node):
         array = DiagnosticArray(status=[st])
         array.header.stamp = stamp
         self.diag_pub.publish(array)
+
+
+    def destroy_node(self) -> None:
+        self.scheduler.close()
+        self.controller.close()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
