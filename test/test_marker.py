@@ -240,6 +240,25 @@ def test_the_wrong_id_no_marker_and_a_cut_marker_give_none(model_params, cam, pl
         assert detector.last_rejection is None and detector.last_miss is not None
 
 
+def test_the_tracking_window_finds_what_the_whole_frame_finds(model_params, cam, platform):
+    """Searched around its last detection, the marker gives the whole frame's corners; one that
+    jumped out of the window, or came back after a miss, is found in the whole frame."""
+    tracking = MarkerDetector.from_camera(platform.marker, model_params.camera)
+    whole = MarkerDetector.from_camera(platform.marker, model_params.camera, settings=DetectorSettings(roi_margin=0.0))
+    x_q, P_p, R_p = paper_pose(2.0)
+    rng = np.random.default_rng(3)
+    frames = [P_p + [0.02 * k, 0.01 * k, 0.0] for k in range(12)]  # 2 cm a frame: a fast approach
+    frames += [P_p + [0.0, 0.6, 0.0], P_p + [-30.0, 0.0, 0.0], P_p]  # a jump, gone, back
+    for P in frames:
+        img = render_camera_image(x_q, P, R_p, platform, cam, noise_std=NOMINAL_NOISE_STD, rng=rng)
+        a, b = tracking.detect(img), whole.detect(img)
+        assert (a is None) == (b is None), P
+        if a is not None:
+            assert np.max(np.abs(a.corners_px - b.corners_px)) < 0.01
+            assert np.allclose(a.position, b.position, atol=1e-5)
+    assert tracking.windowed >= 8  # the window was used between the full-frame checks
+
+
 def test_a_marker_just_inside_the_border_margin_is_refused(cam, platform, detector):
     """Corners within border_margin_px of the edge have a cut refinement window: not trusted."""
     x_s = hover((0.0, 0.0, 1.0))
@@ -295,7 +314,8 @@ def test_valid_but_unusual_arrays_are_accepted(cam, platform, detector):
         assert detector.check_image(variant) is None
         obs = detector.detect(variant)
         assert obs is not None and detector.last_rejection is None
-        np.testing.assert_allclose(obs.position, reference.position)
+        # (the reference frame may have been searched whole, these in the window around it)
+        np.testing.assert_allclose(obs.position, reference.position, rtol=1e-7, atol=1e-7)
     assert detector.detect(np.zeros_like(img)) is None and detector.last_rejection is None  # black frame
 
 
@@ -323,7 +343,7 @@ def test_image_from_buffer_layouts(cam, platform, detector):
     # what a node gets from a sensor_msgs/Image (data is array('B') or bytes) ends in the same pose
     out, _ = image_from_buffer(img[:, :, ::-1].tobytes(), w, h, "rgb8", w * 3)
     obs = detector.detect(out)
-    np.testing.assert_allclose(obs.position, reference.position)
+    np.testing.assert_allclose(obs.position, reference.position, rtol=1e-7, atol=1e-7)  # window or whole
     obs = detector.detect(image_from_buffer(grey, w, h, "mono8", w)[0])
     assert obs is not None and np.linalg.norm(obs.position - reference.position) < 1e-3
 

@@ -108,6 +108,8 @@ class DetectorSettings:
     refine_window_modules: float = spec("-", 0.05, 2.0, "half-size of the refinement window in marker cells, capped by refine_window_px", default=0.5)
     min_marker_distance_rate: float = spec("-", 0.0, 1.0, "ArUco groups candidates whose corners are closer than this times the perimeter (minMarkerDistanceRate)", default=0.05)
     max_reprojection_error_px: float = spec("px", 0.01, 100.0, "a pose whose RMS corner residual exceeds this is dropped (not a flat square: occluded or misdetected)", default=1.5)
+    roi_margin: float = spec("-", 0.0, 10.0, "after a detection the next frame is searched only around it, its bounding box grown by this fraction of its size on each side (plus 16 px); 0: every frame whole", default=0.5)
+    full_frame_every: int = spec("frames", 1, 1000, "while tracking in that window, every this many frames the whole frame is searched (a second copy of the id outside the window is then seen)", default=10)
 
 
 @dataclass(frozen=True)
@@ -185,6 +187,13 @@ class MarkerDetector:
         """Why the latest image was refused as malformed (None if it was a valid image)."""
         self.last_miss: str | None = None
         """Why a valid latest image gave no observation (None if it gave one)."""
+        # The marker moves a few pixels between frames: searched in a window around the last
+        # detection, ArUco took 0.36 ms instead of 3.6 on a 640x360 paper.yaml frame, with the
+        # same corners to 1e-4 px (benchmarks/bench_perception.py).
+        self._last_corners: np.ndarray | None = None
+        self._frames_in_window = 0
+        self.windowed = 0
+        """Frames searched in the window around the previous detection (the rest: whole)."""
 
     @classmethod
     def from_camera(cls, marker: MarkerParams, camera: CameraParams,
@@ -203,9 +212,21 @@ class MarkerDetector:
         self.last_miss = None
         if self.last_rejection is not None:
             return None
+        last, self._last_corners = self._last_corners, None
         try:
             grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2GRAY)
-            corners, ids, _ = self._aruco.detectMarkers(grey)
+            corners, ids, found = None, None, []
+            window = self._window(last, grey.shape)
+            if window is not None:
+                x0, y0, x1, y1 = window
+                corners, ids, _ = self._aruco.detectMarkers(np.ascontiguousarray(grey[y0:y1, x0:x1]))
+                corners = [c + np.array([x0, y0], dtype=np.float32) for c in corners]
+                found = [] if ids is None else [i for i, v in enumerate(ids.ravel()) if v == self.marker.id]
+                self._frames_in_window += 1
+                self.windowed += 1
+            if not found:  # no window, or the marker left it: the whole frame
+                self._frames_in_window = 0
+                corners, ids, _ = self._aruco.detectMarkers(grey)
         except cv2.error as exc:  # check_image should have caught it; never let an image raise
             self.last_rejection = f"OpenCV refused the image: {exc}"
             return None
@@ -225,7 +246,22 @@ class MarkerDetector:
         if (c.min() < m or c[:, 0].max() > w - 1 - m or c[:, 1].max() > h - 1 - m):
             self.last_miss = f"marker {self.marker.id} touches the image border"
             return None
-        return self._pose(c)
+        obs = self._pose(c)
+        if obs is not None:
+            self._last_corners = c
+        return obs
+
+    def _window(self, corners: np.ndarray | None, shape: tuple[int, ...]) -> tuple[int, int, int, int] | None:
+        """(x0, y0, x1, y1) to search around the last detection's corners, or None: the whole frame."""
+        st = self.settings
+        if corners is None or st.roi_margin <= 0.0 or self._frames_in_window + 1 >= st.full_frame_every:
+            return None
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        grow = st.roi_margin * (hi - lo) + 16.0
+        h, w = shape[:2]
+        x0, y0 = (int(max(v, 0.0)) for v in lo - grow)
+        x1, y1 = int(min(hi[0] + grow[0], w)), int(min(hi[1] + grow[1], h))
+        return (x0, y0, x1, y1) if x1 - x0 >= 16 and y1 - y0 >= 16 else None
 
     def _pose(self, c: np.ndarray) -> MarkerObservation | None:
         obj = self.object_points
