@@ -119,9 +119,9 @@ def command_msg(t, u):
 class Rig(ProbeRig):
     """The estimator (on sim time) and a probe node that plays the plant and the controller."""
 
-    def __init__(self, context):
-        self.node = QuadEstimatorNode(context=context,
-                                      parameter_overrides=[Parameter("use_sim_time", value=True)])
+    def __init__(self, context, **params):
+        self.node = QuadEstimatorNode(context=context, parameter_overrides=[
+            Parameter("use_sim_time", value=True), *(Parameter(k, value=v) for k, v in params.items())])
         self.probe = Node("quad_probe", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -227,7 +227,34 @@ def test_simulated_flight_converges(rig, flight):
     assert float(values["last_update_age_s"]) < 1.0
 
 
-def test_bad_messages_are_dropped_with_a_throttled_warning(rig):
+def test_imu_samples_are_fused_at_the_fusion_rate_their_forces_averaged(context, flight):
+    # 100 Hz navdata fused at 50 Hz: every other sample is an update, the one between them only
+    # lends its specific force to the next
+    rig = Rig(context, imu_fusion_rate_hz=50.0)
+    try:
+        assert rig.ready()
+        events, _ = flight
+        imu = [msg for _, msg in events if isinstance(msg, Imu)][:101]
+        for msg in imu:
+            rig.send(msg, "imu")
+        fused = rig.node.ukf.accepted["imu"]
+        # the first sample starts the filter; the next 100 span 1 s: 50 fused, give or take the ends
+        assert abs(fused - 50) <= 1 and fused + rig.node.skipped_imu == len(imu) - 1
+        assert np.all(np.isfinite(rig.node.ukf.state))
+    finally:
+        rig.close()
+
+
+def test_bad_messages_are_dropped_with_a_throttled_warning(context):
+    rig = Rig(context, imu_fusion_rate_hz=0.0)  # samples 5 ms apart, each fused
+    assert rig.ready()
+    try:
+        _bad_messages(rig)
+    finally:
+        rig.close()
+
+
+def _bad_messages(rig):
     t = T0
     level = [0.0, 0.0, 0.0, 1.0]
     bad_imu = [imu_msg(t + 0.01, [math.nan, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0]),

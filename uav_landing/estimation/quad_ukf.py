@@ -116,9 +116,10 @@ class QuadUKF(TimedUKF):
         self._drive_to(t)
         super()._predict(t)
 
-    def transform(self, g: Any, angles: tuple[int, ...] = (), t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def transform(self, g: Any, angles: tuple[int, ...] = (), t: float | None = None,
+                  rows: bool = False) -> tuple[np.ndarray, np.ndarray]:
         self._drive_to(t)
-        return super().transform(g, angles, t)
+        return super().transform(g, angles, t, rows)
 
     def _fx_batch(self, sigmas: np.ndarray, dt: float) -> np.ndarray:
         n = max(1, math.ceil(dt / self.params.max_step_s - 1e-9))

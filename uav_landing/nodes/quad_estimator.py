@@ -7,6 +7,10 @@ Message stamps drive the filter (``header.stamp``), the node clock (``use_sim_ti
   (0, 0, h) with h the last altitude range received before it (0 if none), zero velocity, P0
   from ``ukf.initial_std``; the command is the last ``command_applied`` seen, else all-zero
   (the drone's hover). Velocity messages before the start are not fused.
+- Commands (``/uav_landing/command_applied``, stamped when the bridge sent them) drive the
+  model from their stamp plus ``model.latency.command_s``, when they act on the drone; a
+  resent, unchanged command changes nothing. IMU samples are fused at most
+  ``imu_fusion_rate_hz`` (the specific force of those in between averaged into the next).
 - Altitude: fused as the vertical range to the ground, a plane through (0, 0,
   ``altitude.surface_height_m``) in ``odom`` (the point below the drone at the start) rising by
   ``altitude.ground_slope_deg`` towards ``altitude.ground_slope_heading_deg`` (odom heading,
@@ -54,7 +58,7 @@ from uav_landing.models import QuadrotorModel
 from uav_landing.models.mobile_robot import ground_normal
 from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, read_params,
                                       spin_node, stamp_s, ThrottledWarner)
-from uav_landing.params import (LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
+from uav_landing.params import (LatencyParams, LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
                                 read_ros_yaml)
 
 NAME = "quad_estimator"
@@ -67,6 +71,15 @@ POSE_IDX = [0, 1, 2, 6, 7, 8]  # x y z roll pitch yaw in x_q
 def output_of(x: np.ndarray) -> np.ndarray:
     """[P, euler, R^T V, omega]: what the Odometry carries, from a state x_q."""
     return np.concatenate([x[0:3], x[6:9], euler_to_R(x[6:9]).T @ x[3:6], x[9:12]])
+
+
+def outputs_of(sigmas: np.ndarray) -> np.ndarray:
+    """:func:`output_of` of every row of ``sigmas`` at once (the publisher's unscented transform:
+    one call per sigma point was a fifth of the node's CPU at 50 Hz)."""
+    X = np.asarray(sigmas, dtype=float)
+    R = np.asarray(euler_to_R(X[:, 6:9].T))  # 3 x 3 x n
+    v_body = np.einsum("jin,nj->ni", R, X[:, 3:6])  # R^T V per row
+    return np.hstack([X[:, 0:3], X[:, 6:9], v_body, X[:, 9:12]])
 
 
 def _finite(*values) -> bool:
@@ -91,6 +104,10 @@ class QuadEstimatorNode(Node):
                                                                ["ukf.sigma_points", "ukf.initial_std"])
         body = declare_from_schema(self, QuadrotorParams, "model.quadrotor.", model.get("quadrotor", {}), ["model"])
         gains = declare_from_schema(self, LowLevelGains, "model.low_level.", model.get("low_level", {}), ["model"])
+        # The command acts this long after the bridge sent it (the same value the NMPC compensates
+        # and sim_plant flies): the filter's model must switch inputs when the drone does.
+        self.latency: LatencyParams = declare_from_schema(self, LatencyParams, "model.latency.", model.get(
+            "latency", {}), ["model.latency"])
         # The model's dt/integrator are unused: QuadUKF integrates with its own max_step_s.
         self.model = QuadrotorModel(body, gains, 0.08, "rk2", 1)
         self.declare_parameter("altitude.surface_height_m", 0.0, _double(
@@ -103,6 +120,11 @@ class QuadEstimatorNode(Node):
         self.declare_parameter("altitude.max_range_m", 6.0, _double(
             "[m] altitude ranges beyond this are ignored", 0.1, 100.0))
         self.declare_parameter("publish_rate_hz", 50.0, _double("[Hz] rate of /uav_landing/quad_state", 1.0, 500.0))
+        self.declare_parameter("imu_fusion_rate_hz", 50.0, _double(
+            "[Hz] IMU samples are fused at most this often (0: every one); the specific force of "
+            "the samples in between is averaged into the next fused one, which drives the "
+            "prediction over their interval. Navdata's full mode sends 200 Hz, and each fused "
+            "sample is a UKF update (most of this node's CPU)", 0.0, 1000.0))
         self.declare_parameter("max_prediction_s", 0.2, _double(
             "[s] the published state is predicted at most this far past the last measurement", 0.0, 5.0))
         g = self.get_parameter
@@ -112,6 +134,11 @@ class QuadEstimatorNode(Node):
         self.ground = (np.array([0.0, 0.0, self.surface_height]), normal)
         self.max_range = g("altitude.max_range_m").value
         self.max_prediction = g("max_prediction_s").value
+        rate = g("imu_fusion_rate_hz").value
+        self.imu_period = 1.0 / rate if rate > 0.0 else 0.0
+        self._imu_next = -math.inf  # stamp from which the next IMU sample is fused
+        self._imu_fused = -math.inf  # stamp of the last one fused
+        self._f_skipped: list[np.ndarray] = []  # specific forces of the samples not fused since the last
 
         self.warner = ThrottledWarner(self.get_logger().warning)
         self.ukf: QuadUKF | None = None
@@ -120,6 +147,7 @@ class QuadEstimatorNode(Node):
         self._last_range: float | None = None
         self._last_command: tuple[float, np.ndarray] | None = None
         self._last_update: Time | None = None  # node clock at the last accepted measurement
+        self.skipped_imu = 0  # IMU samples not fused (imu_fusion_rate_hz)
 
         self.state_pub = self.create_publisher(Odometry, "/uav_landing/quad_state", SENSOR_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
@@ -189,6 +217,18 @@ class QuadEstimatorNode(Node):
             self.warner.warn("imu.zero_specific_force", "linear_acceleration is exactly zero: taken as not "
                              "filled in; the model predicts the translation")
             f = None
+        if self.imu_period > 0.0 and t >= self._imu_fused:  # in order (a late sample is fused as it is)
+            if t < self._imu_next - 1e-6:
+                if f is not None:  # between two fused samples: its force goes into the next one
+                    self._f_skipped.append(f)
+                self.skipped_imu += 1
+                return
+            if f is not None and self._f_skipped:
+                f = np.mean([*self._f_skipped, f], axis=0)
+            self._f_skipped = []
+            # on the schedule, but after a gap from the sample that ends it (no burst)
+            self._imu_next = max(self._imu_next + self.imu_period, t + 0.5 * self.imu_period)
+            self._imu_fused = t
         self._accepted(self.ukf.update_imu(t, R, omega, f))
 
     def _start(self, t: float, R: np.ndarray, omega: np.ndarray) -> None:
@@ -236,8 +276,13 @@ class QuadEstimatorNode(Node):
         u = np.array([tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z])
         if not _finite(*u):
             return self._drop("command", "nan", "non-finite command")
+        t += self.latency.command_s  # when it acts on the drone
+        previous = self._last_command
         self._last_command = (t, u)
-        if self.ukf is not None:
+        # The bridge resends the flying command at its own rate: an unchanged one changes nothing
+        # the filter predicts with, and fusing it would move the filter's clock without a measurement.
+        if self.ukf is not None and not (previous is not None and np.array_equal(previous[1], u)
+                                         and t >= previous[0]):
             self.ukf.set_command(t, u)
 
     # -- output ------------------------------------------------------------------------------
@@ -251,7 +296,7 @@ class QuadEstimatorNode(Node):
         if ahead > self.max_prediction and self._last_update is not None:
             self.warner.warn("stale", f"no measurement for {ahead:.2f} s of node clock: publishing the "
                              f"filter's state at its own time (use_sim_time mismatch or sensors down?)")
-        y, C = ukf.transform(output_of, angles=(3, 4, 5), t=t if t > ukf.t else None)
+        y, C = ukf.transform(outputs_of, angles=(3, 4, 5), t=t if t > ukf.t else None, rows=True)
         C = 0.5 * (C + C.T)
         msg = Odometry()
         msg.header.frame_id, msg.child_frame_id = FRAME_ID, CHILD_FRAME_ID
@@ -282,7 +327,8 @@ class QuadEstimatorNode(Node):
         status.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("started", ukf is not None), ("received", fmt(self.received)),
             ("accepted", fmt(ukf.accepted) if ukf else ""), ("dropped_by_filter", fmt(ukf.dropped) if ukf else ""),
-            ("dropped_malformed", fmt(self.malformed)), ("last_update_age_s", f"{age:.3f}"),
+            ("dropped_malformed", fmt(self.malformed)), ("imu_not_fused", self.skipped_imu),
+            ("last_update_age_s", f"{age:.3f}"),
             ("filter_time_s", f"{ukf.t:.3f}" if ukf else "nan"))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = now.to_msg()
