@@ -17,8 +17,8 @@ sim_plant:
         rect_margin_m: 0.05
         max_speed_mps: 0.75
         max_tilt_deg: 10.0
-      # How much each of model.latency's delays varies in free run: per message, uniform in
-      # [0, jitter] on top of it, so the streams interleave out of capture order as Wi-Fi makes them.
+      # How much each of model.latency's delays (their means) varies in free run: per message,
+      # uniform over this width around it, so the streams interleave out of order as Wi-Fi makes them.
       latency:
         imu_jitter_s: 0.005
         altitude_jitter_s: 0.01

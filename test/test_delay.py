@@ -50,11 +50,13 @@ def test_jitter_stays_in_its_bound_and_reorders_streams_but_never_a_stream():
         due = np.array([d.t_due for d in mine])
         assert np.all(np.diff(due) >= 0)
         ages[s] = due - np.array(captures)
-        # the order rule can only add delay; it never takes a message below its latency
-        assert ages[s].min() >= latency[s] - 1e-12
+        # the order rule can only add delay; it never takes a message below its window
+        assert ages[s].min() >= latency[s] - jitter[s] / 2 - 1e-12
     # at 5 ms spacing and 40 ms of jitter, the altitude stream is often held back by the one before
-    assert ages["imu"].max() <= latency["imu"] + jitter["imu"] + 1e-12
-    assert np.median(ages["altitude"]) > latency["altitude"] + jitter["altitude"] / 2
+    assert latency["imu"] - jitter["imu"] / 2 - 1e-12 <= ages["imu"].min()
+    assert ages["imu"].max() <= latency["imu"] + jitter["imu"] / 2 + 1e-12
+    assert abs(np.mean(ages["imu"]) - latency["imu"]) < jitter["imu"] / 10  # the latency is the mean
+    assert np.median(ages["altitude"]) > latency["altitude"]
     # whole-stream order in time: nothing is released before it is due, and the streams interleave
     assert all(d.t_due <= t + 1e-9 for t, d in popped)
     order = [d.stream for _, d in popped]
@@ -73,7 +75,7 @@ def test_each_stream_draws_from_its_own_generator():
     assert imu_delays({"camera": 0.03}, ("imu", "camera")) == base
     assert imu_delays({}, ("imu", "camera", "altitude")) == base
     assert imu_delays({}, ("camera", "imu")) == base
-    assert len(set(base)) == 20 and all(0.01 <= v <= 0.015 for v in base)
+    assert len(set(base)) == 20 and all(0.0075 <= v <= 0.0125 for v in base)
     assert StreamDelays({"imu": 0.01}, {"imu": 0.005}, seed=8).draw("imu") != base[0]  # the seed counts
 
 

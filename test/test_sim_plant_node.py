@@ -381,8 +381,8 @@ def _ages_against_the_clock(log, name):
 
 
 def test_sensor_messages_carry_their_capture_time_and_arrive_their_latency_later(make_rig):
-    """model.latency.imu_s 0.05 s and a jitter of up to 0.01 s: each IMU message is stamped with its
-    capture (on the 10 ms grid of its rate) and published 0.05-0.06 s later on the plant's clock;
+    """model.latency.imu_s 0.05 s and a jitter 0.01 s wide: each IMU message is stamped with its
+    capture (on the 10 ms grid of its rate) and published 0.045-0.055 s later on the plant's clock;
     the camera image is rendered at its capture and published model.latency.camera_s later."""
     rig = make_rig(render=True, real_time_factor=1.0, **{"model.latency.imu_s": 0.05, "sim.latency.imu_jitter_s": 0.01,
                                                          "model.latency.camera_s": 0.1, "sim.latency.camera_jitter_s": 0.0})
@@ -396,14 +396,14 @@ def test_sensor_messages_carry_their_capture_time_and_arrive_their_latency_later
     # behind the step it went out in, which is at most a step after capture + latency + jitter
     h = rig.sim.plant.h
     imu = _ages_against_the_clock(log, "imu_pub")
-    assert len(imu) > 20 and imu.min() > 0.05 - 0.01 - 1e-9 and imu.max() <= 0.06 + h + 1e-9, imu
+    assert len(imu) > 20 and imu.min() > 0.045 - 0.01 - 1e-9 and imu.max() <= 0.055 + h + 1e-9, imu
     assert np.ptp(imu) > 0.005  # jittered
     image = _ages_against_the_clock(log, "image_pub")
     assert len(image) >= 5 and image.min() > 0.1 - 0.01 - 1e-9 and image.max() <= 0.1 + h + 1e-9, image
     # stamps are capture times, on the IMU's 10 ms grid, and the received ones never came early
     stamps = np.array([t for t, _ in received])
     np.testing.assert_allclose(stamps / 0.01, np.round(stamps / 0.01), atol=1e-6)
-    assert all(t_rx >= t + 0.05 - 1e-9 for t, t_rx in received)
+    assert all(t_rx >= t + 0.045 - 1e-9 for t, t_rx in received)  # never before its window
     # the ground truth is not delayed: when an IMU message goes out, the truth is 50 ms ahead of it
     truth = None
     for n, t in log:

@@ -283,13 +283,14 @@ class TouchdownLimits:
 
 @dataclass(frozen=True)
 class LatencyJitter:
-    """How much each of the drone's delays (model.latency) varies: per message, uniform in [0, jitter] on top."""
+    """How much each of the drone's delays (model.latency, their means) varies: per message,
+    uniform over a window this wide centred on the mean."""
 
-    imu_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of an /ardrone/imu message")
-    altitude_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of an /ardrone/altitude message")
-    velocity_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of an /ardrone/velocity message")
-    camera_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of a front camera image and its camera_info")
-    command_jitter_s: float = spec("s", 0.0, 1.0, "largest extra delay of a command (cmd_vel, land, reset) acting")
+    imu_jitter_s: float = spec("s", 0.0, 1.0, "width of an /ardrone/imu message's delay spread")
+    altitude_jitter_s: float = spec("s", 0.0, 1.0, "width of an /ardrone/altitude message's delay spread")
+    velocity_jitter_s: float = spec("s", 0.0, 1.0, "width of an /ardrone/velocity message's delay spread")
+    camera_jitter_s: float = spec("s", 0.0, 1.0, "width of a front camera image's (and its camera_info's) delay spread")
+    command_jitter_s: float = spec("s", 0.0, 1.0, "width of a command's (cmd_vel, land, reset) delay spread")
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,10 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   velocity, the camera's image with its camera_info) is stamped with its capture time, the
   plant time it was sampled (the image rendered from the state then), but goes out only once
   the plant reaches capture + ``model.latency.<stream>_s`` + a jitter drawn per message,
-  uniform in [0, ``sim.latency.<stream>_jitter_s``] (:mod:`uav_landing.sim.delay`: one generator
+  uniform in +-half of ``sim.latency.<stream>_jitter_s`` (:mod:`uav_landing.sim.delay`: one generator
   per stream, seeded by the scenario's seed). The streams interleave out of capture order, as
   the drone's Wi-Fi makes them, but each keeps its own order. Each command (cmd_vel, land,
-  reset) acts ``model.latency.command_s`` + a jitter in [0, ``sim.latency.command_jitter_s``]
+  reset) acts ``model.latency.command_s`` +- half of ``sim.latency.command_jitter_s``
   after it arrives, never before an earlier one, in place of the scenario's
   ``disturbances.latency_s`` (uav-landing-sim's). ``model.latency.*`` are read-only parameters
   with the installed ardrone_pioneer.yaml's values as defaults, so that one

@@ -1,7 +1,8 @@
 """Messages held back by their stream's latency: what a sensor's link does to its samples.
 
 Each stream has a latency and a jitter bound: a message captured at t_c is due at
-t_c + latency + u, u uniform in [0, jitter], drawn per message from a generator of the stream's
+t_c + latency + u, u uniform in [-jitter/2, jitter/2] (the latency is the mean: what a consumer
+compensates), never before t_c, drawn per message from a generator of the stream's
 own (seeded by the seed and the stream's name, so the draws of one stream do not depend on
 another's jitter, nor on which streams exist). Streams interleave out of capture order, as a
 link's jitter makes them, but a stream keeps its own order: a message is never due before the
@@ -47,8 +48,9 @@ class StreamDelays:
         self._rng = {k: np.random.default_rng([int(seed), zlib.crc32(k.encode())]) for k in latency_s}
 
     def draw(self, stream: str) -> float:
-        """One message's delay on ``stream``: its latency plus a uniform draw in [0, jitter]."""
-        return self.latency_s[stream] + float(self._rng[stream].uniform(0.0, self.jitter_s[stream]))
+        """One message's delay on ``stream``: its latency plus a uniform draw in [-jitter/2, jitter/2], at least 0."""
+        half = 0.5 * self.jitter_s[stream]
+        return max(self.latency_s[stream] + float(self._rng[stream].uniform(-half, half)), 0.0)
 
 
 class DelayQueue:
