@@ -1,9 +1,10 @@
 """How often a setting lands within issue 4's figures through the node graph, over noise seeds.
 
     .venv/bin/python benchmarks/bench_seeds.py [--scenario FILE] [--params FILE ...]
-        [--seeds 1 11-18] [--repeat N] [--out DIR]
+        [--seeds 1 11-18] [--repeat N] [--out DIR] [--free-run]
 
-Flies ``uav-landing-stack --scenario FILE --seed N`` (the same processes, lockstep) for each seed,
+Flies ``uav-landing-stack --scenario FILE --seed N`` (the same processes, lockstep as the stack's
+default; ``--free-run`` free-running at 1.0x with the drone's latencies) for each seed,
 ``--repeat`` times each (default 1), and prints a row per flight and a summary: how many flights
 met every figure of the graph's acceptance (landed, position <= 8 cm, speed relative to the
 platform <= 0.3 m/s, attitude <= 4 deg, ``min_clearance_m`` >= -5 mm, input bound <= 1), how many
@@ -90,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", nargs="+", default=["1", "11-18"], help="seeds and ranges A-B (default 1 11-18)")
     ap.add_argument("--repeat", type=int, default=1, help="flights per seed")
     ap.add_argument("--out", type=Path, help="keep each flight's bag and report under DIR/sN-K")
+    ap.add_argument("--free-run", action="store_true", help="free-running at 1.0x, with the drone's latencies")
     args = ap.parse_args(argv)
     try:
         seeds = seed_list(args.seeds)
@@ -97,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     if args.repeat < 1:
         ap.error("--repeat must be at least 1")
-    print(f"{args.scenario.name}, {len(seeds)} seed(s) x {args.repeat}"
+    print(f"{args.scenario.name}, {len(seeds)} seed(s) x {args.repeat}, "
+          + ("free-running at 1.0x" if args.free_run else "lockstep")
           + (f", --params {' '.join(map(str, args.params))}" if args.params else ""), flush=True)
     flights: list[tuple[int, dict[str, Any]]] = []
     with tempfile.TemporaryDirectory(prefix="uav_landing_seeds_") as tmp:
@@ -108,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
                        "--json", str(out / "run.json")]
                 cmd += ["--params", *map(str, args.params)] if args.params else []
                 cmd += [] if args.out else ["--no-record"]
+                cmd += ["--free-run"] if args.free_run else []
                 proc = subprocess.run(cmd, capture_output=True, text=True)
                 if proc.returncode == 2 or not (out / "run.json").is_file():  # bad input: every flight would fail alike
                     print(proc.stderr.strip() or proc.stdout.strip(), file=sys.stderr)

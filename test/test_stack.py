@@ -49,7 +49,19 @@ def _children(pid: int) -> dict[int, str]:
 
 def test_write_params_is_a_ros_parameter_file_with_the_scenario_platform(tmp_path):
     out = tmp_path / "stack.yaml"
+    free = tmp_path / "free.yaml"
+    assert main(["--scenario", str(PAPER), "--free-run", "--write-params", str(free)]) == 0
+    doc = yaml.safe_load(free.read_text())
+    plant = doc["sim_plant"]["ros__parameters"]
+    # as hardware runs: the plant never waits for the nodes, and flies the drone's latencies
+    assert plant["lockstep"] is False and plant["lockstep_tick_topic"] == "" and plant["real_time_factor"] == 1.0
+    assert doc["/**"]["ros__parameters"]["model"]["latency"]["command_s"] > 0.0
+    assert "solve_in_background" not in doc.get("nmpc_controller", {}).get("ros__parameters", {})
     assert main(["--scenario", str(PAPER), "--write-params", str(out)]) == 0
+    # lockstep: each tick's command flies from the tick on (no latency), and the tick waits for its solve
+    doc = yaml.safe_load(out.read_text())
+    assert doc["/**"]["ros__parameters"]["model"]["latency"]["command_s"] == 0.0
+    assert doc["nmpc_controller"]["ros__parameters"]["solve_in_background"] is False
     platform = load_scenario(PAPER).platform
     context = rclpy.Context()
     rclpy.init(args=["--ros-args", "--params-file", str(out)], context=context)

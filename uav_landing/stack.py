@@ -1,13 +1,15 @@
 """``uav-landing-stack``: the whole node graph against sim_plant, without ``launch``.
 
     uav-landing-stack --scenario FILE [--params FILE ...] [--json OUT] [--write-params FILE]
-                      [--seed N] [--timeout S]
+                      [--seed N] [--timeout S] [--free-run] [--real-time-factor F]
 
 Every node runs as its own process, started by the executable ``ros2 run`` would start
 (``<prefix>/lib/uav_landing/<exe>``) with ``--ros-args --params-file <generated YAML>`` and
-``use_sim_time:=true`` (sim_plant owns time: by default it waits at each control period for the
-controller's tick and runs the period at ``--real-time-factor``; ``--free-run`` lets it run at
-that factor regardless, as hardware would). The generated
+``use_sim_time:=true``. sim_plant owns time: by default it waits at each control period for the
+controller's tick and runs the period at ``--real-time-factor`` (0.5), without the drone's
+latencies, so the flight does not depend on the machine's speed; ``--free-run`` runs it at that
+factor (1.0 by default) regardless, with the latencies of ``model.latency``, as hardware would
+(the controller then solves beside its ticks, ``solve_in_background``). The generated
 file merges config/ardrone_pioneer.yaml, config/estimators.yaml and the ``--params`` files, puts
 the scenario's platform into ``/**: model.platform`` and the scenario into ``sim_plant:
 scenario``. ``--write-params FILE`` only writes that file and exits (so the same nodes can be
@@ -49,7 +51,7 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
-from uav_landing.flight_log import TOPICS, FlightLog, flight_metrics, summary
+from uav_landing.flight_log import FlightLog, flight_metrics, summary
 from uav_landing.params import (ParameterError, check_node_parameters, config_dir, load_model_params,
                                 merge_parameter_files)
 
@@ -59,14 +61,17 @@ BASE_PARAMS = ("ardrone_pioneer.yaml", "estimators.yaml")
 NODES = ("driver_bridge", "marker_detector", "quad_estimator", "platform_estimator", "nmpc_controller")
 PLANT = "sim_plant"
 DDS_PROFILE = config_dir() / "dds" / "fastdds_large_shm.xml"
-# The graph is six Python processes. Free-running on 2 cores at 1.0, the estimators and the
-# controller fell behind the sim during the manoeuvre (the estimates lag, the drone crashed at
-# 3 m/s); at 0.25 they kept up. By default the sim waits at each control period for the
-# controller's tick as the bridge relays it (sim_plant lockstep_tick_topic
-# /uav_landing/bridge_tick, which carries the tick's cmd_vel), so it never runs ahead of the nodes, and
-# runs each period at 0.5 of real time, so that the sensors reach the estimators at a pace they
-# keep. benchmarks/bench_graph.py measures the sim speed, each node's CPU and the latencies.
+# Lockstep (sim_plant waits at each control period for the controller's tick, as driver_bridge
+# relays it on /uav_landing/bridge_tick) at half speed stays the default until the graph lands
+# free-running at real time, with the drone's latencies: on two cores the six processes need
+# about 1.2 cores besides the plant, the solve then overruns its period, and with the latencies
+# modelled the landing fails even at 0.3x (docs/benchmarks.md). --free-run runs as hardware runs.
 DEFAULT_RTF = 0.5
+FREE_RUN_RTF = 1.0
+# /clock and the ground truth at 50 Hz: every node with use_sim_time takes each /clock message in
+# Python (most of an idle node's CPU is the executor waking up), and 20 ms still divides every
+# timer of the graph (the 80 ms control period, 50 Hz quad_state, 25 Hz platform_state).
+PLANT_RATES = {"clock_rate_hz": 50.0, "truth_rate_hz": 50.0}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -86,11 +91,12 @@ def _parser() -> argparse.ArgumentParser:
                         "(a copy of the scenario file goes to the flight's directory)")
     p.add_argument("--write-params", type=Path, metavar="FILE",
                    help="write the generated parameter file and exit without running")
-    p.add_argument("--real-time-factor", type=float, default=DEFAULT_RTF, metavar="F",
-                   help=f"sim time per wall time (default {DEFAULT_RTF}: every node keeps up on 2 cores)")
+    p.add_argument("--real-time-factor", type=float, metavar="F",
+                   help=f"sim time per wall time (default {DEFAULT_RTF}; {FREE_RUN_RTF} with --free-run)")
     p.add_argument("--free-run", action="store_true",
-                   help="sim_plant runs at --real-time-factor whatever the nodes do, as hardware would "
-                        "(default: it waits at each control period for the controller's tick)")
+                   help="sim_plant runs at --real-time-factor whatever the nodes do, with the drone's "
+                        "latencies (model.latency), as hardware would (default: it waits at each "
+                        "control period for the controller's tick, without latencies)")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="where the bag and the report go (default runs/<YYYYmmdd-HHMMSS>-<scenario>)")
     p.add_argument("--no-record", action="store_true", help="record no bag (the report is still written)")
@@ -161,6 +167,14 @@ def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
     plant.update({"scenario": str(Path(scenario_path).resolve()), "lockstep": bool(lockstep),
                   "lockstep_tick_topic": "/uav_landing/bridge_tick" if lockstep else "",
                   "real_time_factor": float(real_time_factor)})
+    for key, value in PLANT_RATES.items():
+        plant.setdefault(key, value)
+    if lockstep:
+        # the plant waits for the tick, so the tick waits for its solve; and a lockstepped plant
+        # flies each tick's command from the tick on, so there is no latency to compensate
+        ctrl = doc.setdefault("nmpc_controller", {"ros__parameters": {}})["ros__parameters"]
+        ctrl.setdefault("solve_in_background", False)
+        common["model"].setdefault("latency", {})["command_s"] = 0.0
     return doc
 
 
@@ -256,7 +270,9 @@ def recorded_topics(images: bool = False) -> dict[str, str]:
     (640x360 bgr8 at 30 Hz is 20 MB per second of flight; the marker poses it gives are recorded)."""
     from uav_landing.bag.topics import GRAPH_TOPICS
 
-    return {t: m for t, m in GRAPH_TOPICS.items() if images or t != "/ardrone/front/image_raw"}
+    # RViz's markers are drawn from what is recorded (estimates, plan): a replay draws them again
+    skip = {"/uav_landing/markers"} | (set() if images else {"/ardrone/front/image_raw"})
+    return {t: m for t, m in GRAPH_TOPICS.items() if t not in skip}
 
 
 def plant_subscribers(node, names: Sequence[str]) -> dict[str, int] | None:
@@ -295,17 +311,16 @@ def _subscribe_log(node, log: FlightLog, skip: set[str] = frozenset()) -> None:
     """Feed ``log`` from the graph's topics (but ``skip``), each with the QoS its publisher offers."""
     import importlib
 
+    from uav_landing.bag.topics import SENSOR, qos_kind
     from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
 
-    sensor = {"/sim/quad_state", "/sim/platform_state", "/uav_landing/quad_state", "/uav_landing/platform_state",
-              "/uav_landing/marker_pose"}
-    for topic, type_name in TOPICS.items():
+    for topic, type_name in log.topics.items():
         if topic in skip:
             continue
         pkg, _, name = type_name.split("/")
         kind = getattr(importlib.import_module(f"{pkg}.msg"), name)
         node.create_subscription(kind, topic, lambda m, t=topic: log.feed(t, m),
-                                 SENSOR_QOS if topic in sensor else COMMAND_QOS)
+                                 SENSOR_QOS if qos_kind(topic) == SENSOR else COMMAND_QOS)
 
 
 class _Stop(Exception):
@@ -370,7 +385,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
         topics = dict(topics or recorded_topics())
 
         def feed(topic: str, msgtype: str, data: bytes) -> None:
-            if topic in TOPICS:
+            if topic in rec.topics:
                 rec.feed(topic, deserialize(msgtype, data))
 
         recorder = Recorder(node, writer, topics, on_message=feed)
@@ -416,6 +431,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
                  "never detected from the start pose" if not rec.markers else "platform_estimator "
                  "did not start", rec.est_m)) if not got]
             raise _Stop("timed out waiting for " + "; ".join(missing)) from None
+        cpu_hold, wall_hold = procs.cpu_seconds(), time.monotonic()
         accepted = False
         while not accepted:
             if rec.outcome is not None:
@@ -431,7 +447,14 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
                 spin_until(lambda: time.monotonic() > end, "retry", deadline)
         info["started_at_sim_s"] = rec.now()
         info["started_after_s"] = time.monotonic() - t0
+        cpu_start, wall_start = procs.cpu_seconds(), time.monotonic()
+        # the hover before the manoeuvre: every stream flowing, nothing solved
+        info["hold_wall_s"] = wall_start - wall_hold
+        info["hold_cpu_s"] = {k: round(v - cpu_hold.get(k, 0.0), 3) for k, v in cpu_start.items()}
         spin_until(lambda: rec.outcome is not None, "/sim/outcome", deadline)
+        # each process's CPU over the manoeuvre alone (start-up, discovery and the hold left out)
+        info["flight_wall_s"] = time.monotonic() - wall_start
+        info["flight_cpu_s"] = {k: round(v - cpu_start.get(k, 0.0), 3) for k, v in procs.cpu_seconds().items()}
         end = time.monotonic() + 0.3  # the last messages in flight
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
@@ -494,6 +517,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _error(f"cannot write {path}: no such directory")
     if args.timeout <= 0:
         return _error("--timeout must be positive")
+    if args.real_time_factor is None:
+        args.real_time_factor = FREE_RUN_RTF if args.free_run else DEFAULT_RTF
     if not 0.0 < args.real_time_factor <= 10.0:
         return _error("--real-time-factor must be in (0, 10]")
     if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
