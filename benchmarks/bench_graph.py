@@ -24,7 +24,7 @@ default, as hardware runs) N times and prints, per run and pooled over the runs:
 
 The pass line holds the figures against the real-time issue's targets: at least 1.0x real time,
 image -> command p95 within 1.5 control periods plus the modelled camera latency (its mean and
-jitter bound), the real flight's nodes within 0.6 of one core, and the flight within the
+the jitter's upper half), the real flight's nodes within 0.6 of one core, and the flight within the
 node-graph figures (flight_log.meets_graph_acceptance).
 """
 
@@ -136,7 +136,7 @@ def _targets(model_params) -> tuple[float, str]:
     jitter = 0.0
     try:
         sim = yaml.safe_load((config_dir() / "sim.yaml").read_text())["sim_plant"]["ros__parameters"]["sim"]
-        jitter = float(sim["latency"]["camera_jitter_s"])
+        jitter = 0.5 * float(sim["latency"]["camera_jitter_s"])  # centred on the latency: its upper half
     except (KeyError, TypeError, OSError):
         pass  # no jitter modelled
     return 1.5 * dt + camera + jitter, f"1.5 x {dt:g} s + camera {camera:g} s + jitter {jitter:g} s"
@@ -208,7 +208,7 @@ def main() -> int:
             print(f"iterations    per period (chosen candidate) median {np.median(it):.0f}, max {np.max(it):.0f}")
         p95 = float(np.percentile(a["total_sim"], 95)) if a["total_sim"] else float("inf")
         checks = {"landed within the node-graph figures": meets_graph_acceptance(metrics),
-                  f"sim >= 1.0x real time ({a['speed']:.2f})": a["speed"] >= 0.98 * min(1.0, args.real_time_factor),
+                  f"sim at the asked {args.real_time_factor:g}x ({a['speed']:.2f})": a["speed"] >= 0.98 * args.real_time_factor,
                   f"image -> command p95 {p95 * 1e3:.0f} ms <= {target * 1e3:.0f} ms ({made_of})": p95 <= target,
                   f"nodes {nodes:.2f} <= {CORE_BUDGET} core": nodes <= CORE_BUDGET}
         ok = all(checks.values())

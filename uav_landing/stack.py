@@ -1,7 +1,7 @@
 """``uav-landing-stack``: the whole node graph against sim_plant, without ``launch``.
 
     uav-landing-stack --scenario FILE [--params FILE ...] [--json OUT] [--write-params FILE]
-                      [--seed N] [--timeout S] [--free-run] [--real-time-factor F]
+                      [--seed N] [--timeout S] [--free-run] [--real-time-factor F] [--wall-clock]
 
 Every node runs as its own process, started by the executable ``ros2 run`` would start
 (``<prefix>/lib/uav_landing/<exe>``) with ``--ros-args --params-file <generated YAML>`` and
@@ -9,7 +9,9 @@ Every node runs as its own process, started by the executable ``ros2 run`` would
 controller's tick and runs the period at ``--real-time-factor`` (0.5), without the drone's
 latencies, so the flight does not depend on the machine's speed; ``--free-run`` runs it at that
 factor (1.0 by default) regardless, with the latencies of ``model.latency``, as hardware would
-(the controller then solves beside its ticks, ``solve_in_background``). The generated
+(the controller then solves beside its ticks, ``solve_in_background``). ``--wall-clock`` is
+hardware time: the plant stamps the wall clock and publishes no /clock, and every node runs
+with ``use_sim_time`` false. The generated
 file merges config/ardrone_pioneer.yaml, config/estimators.yaml and the ``--params`` files, puts
 the scenario's platform into ``/**: model.platform`` and the scenario into ``sim_plant:
 scenario``. ``--write-params FILE`` only writes that file and exits (so the same nodes can be
@@ -97,6 +99,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="sim_plant runs at --real-time-factor whatever the nodes do, with the drone's "
                         "latencies (model.latency), as hardware would (default: it waits at each "
                         "control period for the controller's tick, without latencies)")
+    p.add_argument("--wall-clock", action="store_true",
+                   help="hardware time (implies --free-run at 1.0): sim_plant stamps the wall clock and "
+                        "publishes no /clock, and every node runs with use_sim_time false")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="where the bag and the report go (default runs/<YYYYmmdd-HHMMSS>-<scenario>)")
     p.add_argument("--no-record", action="store_true", help="record no bag (the report is still written)")
@@ -154,7 +159,8 @@ def _platform_dict(platform: Any) -> dict[str, Any]:
 
 
 def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
-                 real_time_factor: float = DEFAULT_RTF, lockstep: bool = True) -> dict[str, Any]:
+                 real_time_factor: float = DEFAULT_RTF, lockstep: bool = True,
+                 wall_clock: bool = False) -> dict[str, Any]:
     """The merged ROS 2 parameter document every node of the stack is started with."""
     doc = merge_parameter_files({}, [config_dir() / name for name in BASE_PARAMS] + list(extra))
     common = doc.setdefault("/**", {"ros__parameters": {}})["ros__parameters"]
@@ -169,6 +175,8 @@ def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
                   "real_time_factor": float(real_time_factor)})
     for key, value in PLANT_RATES.items():
         plant.setdefault(key, value)
+    if wall_clock:
+        plant["stamp_clock"] = "wall"
     if lockstep:
         # the plant waits for the tick, so the tick waits for its solve; and a lockstepped plant
         # flies each tick's command from the tick on, so there is no latency to compensate
@@ -190,8 +198,8 @@ def executable_dir() -> Path:
 class Processes:
     """The children, each in its own process group, with logs under ``log_dir``."""
 
-    def __init__(self, env: dict[str, str], log_dir: Path, params_file: Path) -> None:
-        self.env, self.log_dir, self.params_file = env, log_dir, params_file
+    def __init__(self, env: dict[str, str], log_dir: Path, params_file: Path, sim_time: bool = True) -> None:
+        self.env, self.log_dir, self.params_file, self.sim_time = env, log_dir, params_file, sim_time
         self.procs: dict[str, subprocess.Popen] = {}
         self._logs: list[Any] = []
 
@@ -203,7 +211,7 @@ class Processes:
         if extra_params is not None:
             cmd += ["--params-file", str(extra_params)]
         if name != PLANT:
-            cmd += ["-p", "use_sim_time:=true"]
+            cmd += ["-p", f"use_sim_time:={'true' if self.sim_time else 'false'}"]
         log = open(self.log_dir / f"{name}.log", "wb")
         self._logs.append(log)
         proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
@@ -359,7 +367,9 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
     from rclpy.signals import SignalHandlerOptions
     from std_srvs.srv import Trigger
 
-    procs = Processes(env, work, params_file)
+    plant_doc = (yaml.safe_load(Path(params_file).read_text()) or {}).get(PLANT, {}).get("ros__parameters", {})
+    wall = plant_doc.get("stamp_clock") == "wall"  # hardware time: no /clock, every node on the wall clock
+    procs = Processes(env, work, params_file, sim_time=not wall)
     failure: str | None = None
     info: dict[str, Any] = {"domain_id": int(domain), "log_dir": str(work), "seed": int(scenario.seed)}
     t0, cpu0 = time.monotonic(), time.process_time()
@@ -416,7 +426,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
         info["plant_waits_for"] = waiting["counts"]
         plant_params = work / "sim_plant_start.yaml"
         plant_params.write_text(yaml.safe_dump({PLANT: {"ros__parameters": {"start_when_subscribed": [
-            f"{t}:{n}" for t, n in waiting["counts"].items()]}}}))
+            f"{t}:{n}" for t, n in waiting["counts"].items() if not (wall and t == "/clock")]}}}))
         procs.start(PLANT, plant_params)
         info["pids"] = {n: p.pid for n, p in procs.procs.items()}
         # Not for the ground truth: it is the first thing sim_plant sends to the runner's matched
@@ -517,6 +527,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _error(f"cannot write {path}: no such directory")
     if args.timeout <= 0:
         return _error("--timeout must be positive")
+    if args.wall_clock:
+        if args.real_time_factor not in (None, 1.0):
+            return _error("--wall-clock runs at real time: --real-time-factor must be 1")
+        args.free_run = True
     if args.real_time_factor is None:
         args.real_time_factor = FREE_RUN_RTF if args.free_run else DEFAULT_RTF
     if not 0.0 < args.real_time_factor <= 10.0:
@@ -534,7 +548,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 scenario_path.write_text(_reseeded(Path(args.scenario), args.seed))
             scenario = load_scenario(scenario_path)
             doc = build_params(scenario_path, scenario, args.params or [], args.real_time_factor,
-                               not args.free_run)
+                               not args.free_run, wall_clock=args.wall_clock)
         except (ScenarioError, ParameterError) as exc:
             return _error(str(exc))
         except OSError as exc:

@@ -10,7 +10,8 @@ Message stamps drive the filter (``header.stamp``), the node clock (``use_sim_ti
 - Commands (``/uav_landing/command_applied``, stamped when the bridge sent them) drive the
   model from their stamp plus ``model.latency.command_s``, when they act on the drone; a
   resent, unchanged command changes nothing. IMU samples are fused at most
-  ``imu_fusion_rate_hz`` (the specific force of those in between averaged into the next).
+  ``imu_fusion_rate_hz`` (default: every one; the specific force of those in between averaged
+  into the next).
 - Altitude: fused as the vertical range to the ground, a plane through (0, 0,
   ``altitude.surface_height_m``) in ``odom`` (the point below the drone at the start) rising by
   ``altitude.ground_slope_deg`` towards ``altitude.ground_slope_heading_deg`` (odom heading,
@@ -120,11 +121,12 @@ class QuadEstimatorNode(Node):
         self.declare_parameter("altitude.max_range_m", 6.0, _double(
             "[m] altitude ranges beyond this are ignored", 0.1, 100.0))
         self.declare_parameter("publish_rate_hz", 50.0, _double("[Hz] rate of /uav_landing/quad_state", 1.0, 500.0))
-        self.declare_parameter("imu_fusion_rate_hz", 50.0, _double(
+        self.declare_parameter("imu_fusion_rate_hz", 0.0, _double(
             "[Hz] IMU samples are fused at most this often (0: every one); the specific force of "
             "the samples in between is averaged into the next fused one, which drives the "
-            "prediction over their interval. Navdata's full mode sends 200 Hz, and each fused "
-            "sample is a UKF update (most of this node's CPU)", 0.0, 1000.0))
+            "prediction over their interval. Each fused sample is a UKF update, most of this "
+            "node's CPU; but fused at 50 Hz from the sim's 100, the clearance estimate of "
+            "paper.yaml's last 0.6 s came out 0.9 cm low in 2 of 3 lockstep flights", 0.0, 1000.0))
         self.declare_parameter("max_prediction_s", 0.2, _double(
             "[s] the published state is predicted at most this far past the last measurement", 0.0, 5.0))
         g = self.get_parameter
