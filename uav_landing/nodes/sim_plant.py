@@ -442,6 +442,12 @@ class SimPlant(Node):
             return to_boundary  # to the next period's start
         if self.rtf <= 0.0:
             return self.n_period
+        if self.stamp_clock == "wall":
+            # The plant's time is the wall clock's: a plant held up (a slow tick, a loaded machine)
+            # catches up over the next ticks instead of dropping the time, which would leave every
+            # later stamp that much old and every estimate stale for good.
+            behind = time.time() - self._stamp_s(self.plant.t)
+            return max(min(int(behind / self.plant.h + 1e-9), int(MAX_CATCH_UP_S / self.plant.h)), 0)
         self._budget = min(self._budget + self.rtf * elapsed, MAX_CATCH_UP_S)
         n = int(self._budget / self.plant.h + 1e-9)
         self._budget -= n * self.plant.h
