@@ -1,6 +1,7 @@
 """The parameter schema: shipped files load with the paper's values; bad values are refused by name."""
 
 import math
+from pathlib import Path
 
 import pytest
 import yaml
@@ -115,3 +116,30 @@ def test_unreadable_or_malformed_files_get_a_clear_error(tmp_path):
     bad.write_text("model:\n  quadrotor: {mass: 0.4}\n")
     with pytest.raises(ParameterError, match="section 'model' has no 'ros__parameters'"):
         load_model_params(bad)
+
+
+def test_a_flight_recorded_before_the_model_had_latencies_still_loads():
+    """A bag's parameter file from before model.latency: the controller's own command latency
+    becomes the model's, the sensors' none (what that flight flew), and the model loads."""
+    from uav_landing.params import upgrade_recorded_parameters
+
+    doc = yaml.safe_load((CONFIG / "ardrone_pioneer.yaml").read_text())
+    del doc["/**"]["ros__parameters"]["model"]["latency"]
+    doc["nmpc_controller"]["ros__parameters"]["mpc"]["horizon"]["command_latency_s"] = 0.015
+    old = yaml.safe_dump(doc)
+    with pytest.raises(ParameterError, match="model.latency.command_s"):
+        load_model_params(_written(old))
+    new = upgrade_recorded_parameters(old)
+    model = load_model_params(_written(new))
+    assert model.latency.command_s == 0.015 and model.latency.camera_s == 0.0 and model.latency.imu_s == 0.0
+    assert "command_latency_s" not in yaml.safe_load(new)["nmpc_controller"]["ros__parameters"]["mpc"]["horizon"]
+    assert upgrade_recorded_parameters(new) == new  # today's layout comes back as it is
+    assert upgrade_recorded_parameters("not: [yaml") == "not: [yaml"
+
+
+def _written(text):
+    import tempfile
+
+    path = Path(tempfile.mkdtemp()) / "params.yaml"
+    path.write_text(text)
+    return path

@@ -620,3 +620,32 @@ def config_dir() -> Path:
     import sys
 
     return Path(sys.prefix) / "share" / "uav_landing" / "config"
+
+
+def upgrade_recorded_parameters(params_yaml: str) -> str:
+    """A parameter file recorded with a flight (a bag's ``params_yaml``) in today's layout.
+
+    Flights recorded before the drone's latencies were part of the model flew none but the
+    controller's own ``mpc.horizon.command_latency_s``: that value becomes
+    ``/**: model.latency.command_s``, the sensors' latencies 0, so that the model loads and a
+    replay flies what the flight flew. A file in today's layout (or not a parameter file) comes
+    back as it is.
+    """
+    import yaml
+
+    try:
+        doc = yaml.safe_load(params_yaml)
+    except yaml.YAMLError:
+        return params_yaml
+    if not isinstance(doc, dict):
+        return params_yaml
+    common = (doc.get("/**") or {}).get("ros__parameters") or {}
+    model = common.get("model")
+    if not isinstance(model, dict) or "latency" in model:
+        return params_yaml
+    horizon = (((doc.get("nmpc_controller") or {}).get("ros__parameters") or {}).get("mpc") or {}).get("horizon")
+    command_s = 0.0
+    if isinstance(horizon, dict) and "command_latency_s" in horizon:
+        command_s = float(horizon.pop("command_latency_s"))
+    model["latency"] = {"command_s": command_s, "imu_s": 0.0, "altitude_s": 0.0, "velocity_s": 0.0, "camera_s": 0.0}
+    return "# upgraded: model.latency from the flight's mpc.horizon.command_latency_s\n" + yaml.safe_dump(doc, sort_keys=False)

@@ -47,7 +47,7 @@ import yaml
 
 from uav_landing.flight_log import FLYING, FlightLog, flight_metrics, odom_offset, rms_errors
 from uav_landing.params import (ModelParams, ParameterError, check_node_parameters, load_model_params,
-                                merge_parameter_files)
+                                merge_parameter_files, upgrade_recorded_parameters)
 
 PROG = "uav-landing-replay"
 INPUTS = ("/clock", "/ardrone/imu", "/ardrone/altitude", "/ardrone/velocity", "/uav_landing/command_applied",
@@ -192,7 +192,7 @@ def replay(bag: Path, controller: bool = True, reader: Any = None,
     if not params_yaml:
         raise ReplayError(f"{bag}: no 'params_yaml' in the bag's custom_data (not recorded by uav-landing-stack "
                           "or flight_recorder with parameters)")
-    params_yaml = replay_params(params_yaml, extra_params)
+    params_yaml = replay_params(upgrade_recorded_parameters(params_yaml), extra_params)
     present = {t for t, n in info.get("topics", {}).items() if (n.get("count") if isinstance(n, dict) else n)}
     needed = {"/ardrone/imu", "/clock"}
     missing = sorted(needed - present)
@@ -366,7 +366,7 @@ def main(argv: Sequence[str] | None = None, reader: Any = None) -> int:
         if reader is None:
             from uav_landing.bag import reader
         recorded, replayed, info = replay(args.bag, not args.no_controller, reader, args.params)
-        flight_yaml = reader.bag_info(args.bag)["custom_data"]["params_yaml"]
+        flight_yaml = upgrade_recorded_parameters(reader.bag_info(args.bag)["custom_data"]["params_yaml"])
     except (ReplayError, getattr(reader, "BagError", ReplayError)) as exc:
         print(f"{PROG}: error: " + " ".join(str(exc).split()), file=sys.stderr)
         return 2

@@ -673,7 +673,7 @@ def default_out_dir(bag: Path) -> Path:
 def read_bag(bag: Path, reader: Any) -> tuple[FlightLog, ModelParams, str, str | None, list[str]]:
     """(log, model parameters, scenario name, failure, warnings) of a bag; raises reader.BagError,
     ParameterError or ValueError on bad input."""
-    from uav_landing.params import load_model_params
+    from uav_landing.params import load_model_params, upgrade_recorded_parameters
 
     info = reader.bag_info(bag)
     custom = (info or {}).get("custom_data") or {}
@@ -683,7 +683,7 @@ def read_bag(bag: Path, reader: Any) -> tuple[FlightLog, ModelParams, str, str |
                          "nodes were started with), so the model parameters are unknown")
     with tempfile.TemporaryDirectory(prefix="uav_landing_report_") as tmp:
         path = Path(tmp) / "params.yaml"
-        path.write_text(params_yaml)
+        path.write_text(upgrade_recorded_parameters(params_yaml))
         model_params = load_model_params(path)
     scenario = custom.get("scenario") or bag.name
     failure = custom.get("failure") or None  # the runner's own failure, when it recorded one
