@@ -28,7 +28,7 @@ from uav_landing.flight_log import meets_graph_acceptance
 from uav_landing.models import PlatformGeometry
 from uav_landing.nmpc import NmpcController
 from uav_landing.params import config_dir, load_model_params, load_mpc_params, load_sim_params
-from uav_landing.sim.closed_loop import FlightResult, run
+from uav_landing.sim.closed_loop import FlightResult, controller_model, run
 from uav_landing.sim.feedback import BiasedFeedback
 from uav_landing.sim.scenario import ScenarioError, load_scenario, scenarios_dir
 
@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     print(header)
     print("-" * len(header))
     for scenario in scenarios:
-        model = scenario.model_params(load_model_params(args.params, "nmpc_controller"))
+        # the controller knows the scenario's command latency exactly, as uav-landing-sim's does
+        model = controller_model(scenario, load_model_params(args.params, "nmpc_controller"))
         controller = NmpcController(model, mpc)
         geometry = PlatformGeometry.from_params(model.platform)
         try:
