@@ -86,7 +86,7 @@
       # sim.latency's jitter), and the NMPC plans from the state its command will act on. A
       # command latency the NMPC does not know makes the flare late (10 ms: 0.43 m/s at contact
       # instead of 0.15 on paper.yaml; 30 ms: a crash). sim_plant in lockstep flies each tick's
-      # command at once: set command_s 0 for a lockstepped graph. uav-landing-sim compensates
+      # command at once: command_s 0 there (uav-landing-stack sets it). uav-landing-sim compensates
       # its scenario's disturbances.latency_s instead (--latency-error to get it wrong).
       latency:
         # 100 ms from a command to the attitude navdata, less its 25 ms back and the attitude loop's own lag.
