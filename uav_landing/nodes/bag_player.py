@@ -28,7 +28,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
 from uav_landing.bag import BagError, BagReader, message_class
-from uav_landing.nodes.common import SENSOR_QOS, float_range
+from uav_landing.nodes.common import (create_publisher, SENSOR_QOS, float_range)
 
 NAME = "bag_player"
 CLOCK = "/clock"
@@ -120,9 +120,9 @@ class BagPlayer(Node):
         for conn in bag.connections:
             if conn.topic in requested and conn.topic not in self.publishers_:
                 qos = offered_qos(list(getattr(conn.ext, "offered_qos_profiles", [])))
-                self.publishers_[conn.topic] = self.create_publisher(message_class(conn.msgtype), conn.topic, qos)
+                self.publishers_[conn.topic] = create_publisher(self, message_class(conn.msgtype), conn.topic, qos)
         # Best effort, as rclpy's TimeSource reads it and as the recorder recorded sim_plant's.
-        self.clock_pub = (self.create_publisher(Clock, CLOCK, SENSOR_QOS)
+        self.clock_pub = (create_publisher(self, Clock, CLOCK, SENSOR_QOS)
                           if self.synthesise_clock else self.publishers_.get(CLOCK))
         self.published: dict[str, int] = {t: 0 for t in self.publishers_}
         self.clock_ticks = 0

@@ -17,6 +17,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                                ParameterUninitializedException)
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from scipy.spatial.transform import Rotation
@@ -215,6 +216,19 @@ class ThrottledWarner:
         self._last[key] = now
         self.log(message + (f" ({n} more suppressed in the last {now - last:.1f} s)" if n else ""))
         return True
+
+
+def create_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> Any:
+    """``node.create_publisher`` without rclpy's default QoS-event handler (a warning when a
+    subscriber asks for an incompatible QoS).
+
+    Every handler joins the executor's wait set at each wake-up: with a node's six to twelve
+    publishers that was a fifth to a third of its executor's cost here (0.58 against 0.73 ms a
+    wake-up with eight publishers, three subscriptions and the parameter services). The
+    subscriber's side keeps its own handler, so an incompatible pair is still reported there.
+    """
+    return node.create_publisher(msg_type, topic, qos,
+                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
 
 def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:

@@ -28,7 +28,8 @@ from std_msgs.msg import Empty, String
 
 from uav_landing.drivers.ardrone import Watchdog, clamped_components, cmd_vel_to_command, command_to_cmd_vel
 from uav_landing.drivers.params import BridgeParams
-from uav_landing.nodes.common import COMMAND_QOS, ThrottledWarner, declare_from_schema, read_params, spin_node
+from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, ThrottledWarner, declare_from_schema,
+                                      read_params, spin_node)
 from uav_landing.params import config_dir, read_ros_yaml
 
 NAME = "driver_bridge"
@@ -53,12 +54,12 @@ class DriverBridge(Node):
         self.malformed_count = 0
         self._clamped_since_report: set[str] = set()  # components clamped since the last diagnostics
 
-        self.cmd_vel_pub = self.create_publisher(Twist, "/ardrone/cmd_vel", COMMAND_QOS)
-        self.applied_pub = self.create_publisher(TwistStamped, "/uav_landing/command_applied", COMMAND_QOS)
-        self.land_pub = self.create_publisher(Empty, "/ardrone/land", COMMAND_QOS)
-        self.reset_pub = self.create_publisher(Empty, "/ardrone/reset", COMMAND_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
-        self.tick_pub = self.create_publisher(TwistStamped, "/uav_landing/bridge_tick", COMMAND_QOS)
+        self.cmd_vel_pub = create_publisher(self, Twist, "/ardrone/cmd_vel", COMMAND_QOS)
+        self.applied_pub = create_publisher(self, TwistStamped, "/uav_landing/command_applied", COMMAND_QOS)
+        self.land_pub = create_publisher(self, Empty, "/ardrone/land", COMMAND_QOS)
+        self.reset_pub = create_publisher(self, Empty, "/ardrone/reset", COMMAND_QOS)
+        self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        self.tick_pub = create_publisher(self, TwistStamped, "/uav_landing/bridge_tick", COMMAND_QOS)
         self._tick_stamp = None  # the newest command's stamp (builtin_interfaces/Time): its tick's time
         self._sent = Twist()  # the cmd_vel last sent
         self.create_subscription(TwistStamped, "/uav_landing/command", self._on_command, COMMAND_QOS)

@@ -22,8 +22,8 @@ from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
 
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, quaternion_xyzw,
-                                      read_params, spin_node, ThrottledWarner)
+from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
+                                      quaternion_xyzw, read_params, spin_node, ThrottledWarner)
 from uav_landing.params import CameraParams, MarkerParams, config_dir, read_ros_yaml
 from uav_landing.perception import MarkerDetector, MarkerObservation, image_from_buffer
 
@@ -83,10 +83,10 @@ class MarkerDetectorNode(Node):
         self._last_detection: Time | None = None
         self._detect_s: deque[float] = deque(maxlen=100)  # wall time per frame: a CPU cost, not sim time
 
-        self.pose_pub = self.create_publisher(PoseStamped, "/uav_landing/marker_pose", SENSOR_QOS)
-        self.cov_pub = self.create_publisher(PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov", SENSOR_QOS)
-        self.debug_pub = self.create_publisher(Image, "/uav_landing/marker_debug", SENSOR_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        self.pose_pub = create_publisher(self, PoseStamped, "/uav_landing/marker_pose", SENSOR_QOS)
+        self.cov_pub = create_publisher(self, PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov", SENSOR_QOS)
+        self.debug_pub = create_publisher(self, Image, "/uav_landing/marker_debug", SENSOR_QOS)
+        self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
         self.create_subscription(Image, "/ardrone/front/image_raw", self._on_image, SENSOR_QOS)
         self.create_subscription(CameraInfo, "/ardrone/front/camera_info", self._on_camera_info, SENSOR_QOS)
         self.create_timer(1.0, self._diagnose)

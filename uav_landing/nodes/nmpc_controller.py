@@ -54,8 +54,9 @@ from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
 from uav_landing.nmpc.scheduler import PeriodScheduler
-from uav_landing.nodes.common import (COMMAND_QOS, FLYING, SENSOR_QOS, declare_from_schema, float_range,
-                                      read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
+from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, FLYING, SENSOR_QOS, declare_from_schema,
+                                      float_range, read_params, rotation_of, spin_node, stamp_s,
+                                      ThrottledWarner)
 from uav_landing.nodes.rviz import LandingMarkers
 from uav_landing.params import InputBounds, LatencyParams, ModelParams, MpcParams, config_dir, read_ros_yaml
 
@@ -137,13 +138,13 @@ class NmpcControllerNode(Node):
         self.last = None  # the newest ControlOutput
         self.sent = HOVER.copy()  # the command published at the last tick: what flies until this one
 
-        self.cmd_pub = self.create_publisher(TwistStamped, "/uav_landing/command", COMMAND_QOS)
-        self.status_pub = self.create_publisher(String, "/uav_landing/status", COMMAND_QOS)
-        self.horizon_pub = self.create_publisher(Int32, "/uav_landing/horizon", COMMAND_QOS)
-        self.plan_pub = self.create_publisher(Path, "/uav_landing/plan", COMMAND_QOS)
-        self.markers_pub = self.create_publisher(MarkerArray, "/uav_landing/markers", COMMAND_QOS)
+        self.cmd_pub = create_publisher(self, TwistStamped, "/uav_landing/command", COMMAND_QOS)
+        self.status_pub = create_publisher(self, String, "/uav_landing/status", COMMAND_QOS)
+        self.horizon_pub = create_publisher(self, Int32, "/uav_landing/horizon", COMMAND_QOS)
+        self.plan_pub = create_publisher(self, Path, "/uav_landing/plan", COMMAND_QOS)
+        self.markers_pub = create_publisher(self, MarkerArray, "/uav_landing/markers", COMMAND_QOS)
         self.markers = LandingMarkers(self.model, FRAME_ID)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
         for stream, kind, conv in (("quad_state", Odometry, quad_state_of),
                                    ("platform_state", Odometry, platform_state_of),
                                    ("platform_input", TwistStamped, platform_input_of)):

@@ -59,8 +59,9 @@ from uav_landing.estimation import PlatformUKF
 from uav_landing.estimation.quad_history import QuadHistory
 from uav_landing.geometry import E_inv, R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, PlatformGeometry
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, quaternion_xyzw,
-                                      read_params, rotation_of, spin_node, stamp_s, ThrottledWarner)
+from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
+                                      float_range, quaternion_xyzw, read_params, rotation_of, spin_node,
+                                      stamp_s, ThrottledWarner)
 from uav_landing.params import CameraParams, PlatformEstimatorParams, PlatformParams, config_dir, read_ros_yaml
 
 NAME = "platform_estimator"
@@ -113,9 +114,9 @@ class PlatformEstimatorNode(Node):
         self.rejected: dict[str, int] = {}  # by the node (malformed, no quad state), before the filter
         self._last_marker: Time | None = None
 
-        self.state_pub = self.create_publisher(Odometry, "/uav_landing/platform_state", COMMAND_QOS)
-        self.input_pub = self.create_publisher(TwistStamped, "/uav_landing/platform_input", COMMAND_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        self.state_pub = create_publisher(self, Odometry, "/uav_landing/platform_state", COMMAND_QOS)
+        self.input_pub = create_publisher(self, TwistStamped, "/uav_landing/platform_input", COMMAND_QOS)
+        self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
         if self.get_parameter("use_marker_covariance").value:
             self.create_subscription(PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov",
                                      self._on_marker_cov, SENSOR_QOS)

@@ -57,8 +57,8 @@ from uav_landing.estimation import QuadUKF
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import QuadrotorModel
 from uav_landing.models.mobile_robot import ground_normal
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, read_params,
-                                      spin_node, stamp_s, ThrottledWarner)
+from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
+                                      float_range, read_params, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.params import (LatencyParams, LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
                                 read_ros_yaml)
 
@@ -151,8 +151,8 @@ class QuadEstimatorNode(Node):
         self._last_update: Time | None = None  # node clock at the last accepted measurement
         self.skipped_imu = 0  # IMU samples not fused (imu_fusion_rate_hz)
 
-        self.state_pub = self.create_publisher(Odometry, "/uav_landing/quad_state", SENSOR_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", COMMAND_QOS)
+        self.state_pub = create_publisher(self, Odometry, "/uav_landing/quad_state", SENSOR_QOS)
+        self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
         self.create_subscription(Imu, "/ardrone/imu", self._on_imu, SENSOR_QOS)
         self.create_subscription(Range, "/ardrone/altitude", self._on_altitude, SENSOR_QOS)
         self.create_subscription(TwistStamped, "/ardrone/velocity", self._on_velocity, SENSOR_QOS)

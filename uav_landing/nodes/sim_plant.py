@@ -102,8 +102,8 @@ from uav_landing.drivers.ardrone import cmd_vel_to_command
 from uav_landing.drivers.params import DriverLimits
 from uav_landing.geometry import euler_to_R
 from uav_landing.models.camera import CameraModel
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, declare_from_schema, float_range, quaternion_xyzw,
-                                      spin_node, ThrottledWarner)
+from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
+                                      float_range, quaternion_xyzw, spin_node, ThrottledWarner)
 from uav_landing.params import (LatencyParams, ParameterError, SensorParams, SimParams, config_dir, latency_problem,
                                 load_model_params, read_ros_yaml)
 from uav_landing.sim.closed_loop import touchdown_metrics
@@ -272,7 +272,7 @@ class SimPlant(Node):
         self.n_commands = 0
         self.n_cmd_vel = 0  # received while the ticks carry the commands
 
-        pub = lambda t, name, q=SENSOR_QOS: self.create_publisher(t, name, q)  # noqa: E731
+        pub = lambda t, name, q=SENSOR_QOS: create_publisher(self, t, name, q)  # noqa: E731
         # on the wall clock a /clock would only mislead: the graph runs on system time, as on the hardware
         self.clock_pub = pub(Clock, "/clock", COMMAND_QOS) if self.stamp_clock == "sim" else None
         self.imu_pub, self.alt_pub = pub(Imu, "/ardrone/imu"), pub(Range, "/ardrone/altitude")
