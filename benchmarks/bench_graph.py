@@ -41,6 +41,7 @@ import yaml
 
 import uav_landing.stack as stack
 from uav_landing.flight_log import FLYING, TOPICS, FlightLog, meets_graph_acceptance, summary
+from uav_landing.nodes.common import stamp_s
 from uav_landing.params import config_dir, load_model_params
 from uav_landing.sim.scenario import load_scenario
 
@@ -51,8 +52,8 @@ EXTRA_TOPICS = {"/ardrone/cmd_vel": "geometry_msgs/msg/Twist",
 
 
 def _stamp(msg) -> float | None:
-    h = getattr(msg, "header", None)
-    return None if h is None else h.stamp.sec + 1e-9 * h.stamp.nanosec
+    h = getattr(msg, "header", None)  # /ardrone/cmd_vel is a bare Twist
+    return None if h is None else stamp_s(h.stamp)
 
 
 class TimedLog(FlightLog):

@@ -92,12 +92,6 @@ class PeriodScheduler:
         """The tick the newest output :meth:`command` handed out was solved at."""
         return None if self._reported is None else self._reported.tick
 
-    @property
-    def busy(self) -> bool:
-        """Whether a solve is still running (the next one cannot start)."""
-        with self._done:
-            return self._running
-
     def solve(self, tick: int, x_q: np.ndarray, x_m: np.ndarray, u_m: np.ndarray,
               u_previous: np.ndarray, u_applied: np.ndarray) -> bool:
         """Start the solve of ``tick`` from these estimates (the state at the tick), with

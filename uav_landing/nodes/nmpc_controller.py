@@ -23,8 +23,11 @@
 - Timing: a tick first publishes the command of this period, the u_q(1) the previous tick's
   solve planned for it (hover on the first flying tick), then solves from the estimates
   predicted to the tick (the quad with the command that flew since the last tick, the robot
-  with its u_m) with that command fixed as u_q(0) (9d), and keeps the new u_q(1) for the next
-  tick. So the solve time never delays a command, and a command never flies a period early.
+  with its u_m) with that command fixed as u_q(0) (9d); the new u_q(1) is the next tick's
+  command. The solve runs beside the executor (:class:`uav_landing.nmpc.scheduler.PeriodScheduler`,
+  ``solve_in_background``): a tick whose previous solve has not finished sends the newest plan's
+  own input for its period. So the solve time never delays a command, and a command never flies
+  a period early.
   Where commands take ``model.latency.command_s`` to act (sim_plant in free run delays them by
   the same parameter), the plan starts that much later, from the state the previous command
   carries the drone to.
@@ -258,8 +261,9 @@ class NmpcControllerNode(Node):
         if self.state in FLYING and reason is not None:
             self.warner.warn("stale", f"hovering in {self.state}: {reason}")
             self.scheduler.drop()
-        if self.scheduler.error:
-            self.warner.warn("solve", f"a solve failed: {self.scheduler.error}")
+        error, self.scheduler.error = self.scheduler.error, None
+        if error:
+            self.warner.warn("solve", f"a solve failed: {error}")
         # The command of this period goes out first: what the newest plan has for it (u_q(1) of
         # the previous tick's solve, which that solve fixed as this period's u_q(0) only when it
         # finished in time), before anything else is computed. Published after a solve, or the

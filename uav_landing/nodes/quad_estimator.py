@@ -71,7 +71,7 @@ POSE_IDX = [0, 1, 2, 6, 7, 8]  # x y z roll pitch yaw in x_q
 
 def output_of(x: np.ndarray) -> np.ndarray:
     """[P, euler, R^T V, omega]: what the Odometry carries, from a state x_q."""
-    return np.concatenate([x[0:3], x[6:9], euler_to_R(x[6:9]).T @ x[3:6], x[9:12]])
+    return outputs_of(np.asarray(x, dtype=float)[None, :])[0]
 
 
 def outputs_of(sigmas: np.ndarray) -> np.ndarray:

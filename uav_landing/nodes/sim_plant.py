@@ -237,8 +237,8 @@ class SimPlant(Node):
                                   {"imu": j.imu_jitter_s, "altitude": j.altitude_jitter_s, "velocity": j.velocity_jitter_s,
                                    "camera": j.camera_jitter_s, "command": j.command_jitter_s}, scenario.seed)
             if scenario.disturbances.latency_s > 0.0:
-                self.get_logger().info(f"commands act model.latency.command_s = {latency.command_s:g} s (+ up to "
-                                       f"{j.command_jitter_s:g} s) after they arrive, not the scenario's "
+                self.get_logger().info(f"commands act model.latency.command_s = {latency.command_s:g} s (+- "
+                                       f"{j.command_jitter_s / 2:g} s) after they arrive, not the scenario's "
                                        f"disturbances.latency_s = {scenario.disturbances.latency_s:g} s")
         else:
             delays = StreamDelays(dict.fromkeys(("imu", "altitude", "velocity", "camera", "command"), 0.0))
