@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_estimators.py [N]
 
-DESIGN.md section 2 measured about 0.4 ms per predict + update for a filterpy UKF with 12
+docs/design.md section 2 measured about 0.4 ms per predict + update for a filterpy UKF with 12
 states and 6 measurements; UKF 1's IMU step is that case.
 """
 

@@ -7,9 +7,9 @@ platform tilted 18.5 deg, the robot driving at 0.25 m/s): the drone closes in fr
 scenario's start, 1.5 m behind and 0.3 m above the platform centre, to 0.5 m behind and
 0.15 m above, pitched nose-down so that the platform centre stays near the image centre (what
 the field-of-view cost J_V asks for; a level drone sees the marker only from close to its
-height, DESIGN.md section 8). Each frame is rendered clean and with the nominal noise and blur,
+height, docs/design.md section 8). Each frame is rendered clean and with the nominal noise and blur,
 and the noisy one is detected; in the last ~10 % of the frames the marker outgrows the image
-and is not found, as in the paper's final steps. DESIGN.md section 2 measured about 1 ms for
+and is not found, as in the paper's final steps. docs/design.md section 2 measured about 1 ms for
 detection + PnP on its renders; this scene's clutter (floor tiles, posters) costs ArUco's
 three adaptive-threshold passes more.
 """
@@ -31,7 +31,7 @@ from uav_landing.sim.render import NOMINAL_BLUR_PX, NOMINAL_NOISE_STD, render_ca
 from uav_landing.sim.scenario import load_scenario
 
 # One thread, as the node will run: with 2 cores OpenCV's thread pool made detection slower
-# than single-threaded (DESIGN.md section 2), and the node shares the machine with the UKFs
+# than single-threaded (docs/design.md section 2), and the node shares the machine with the UKFs
 # and the NMPC anyway.
 cv2.setNumThreads(1)
 

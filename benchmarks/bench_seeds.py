@@ -9,7 +9,7 @@ default; ``--free-run`` free-running at 1.0x with the drone's latencies) for eac
 met every figure of the graph's acceptance (landed, position <= 8 cm, speed relative to the
 platform <= 0.3 m/s, attitude <= 4 deg, ``min_clearance_m`` >= -5 mm, input bound <= 1), how many
 were judged ``crashed``, the spread of speed and attitude, the marker's loss before touchdown and
-the estimates' clearance error over the last 0.6 s (what decides the touchdown, README "Known
+the estimates' clearance error over the last 0.6 s (what decides the touchdown, docs/user_guide.md "Known
 limitations") and how much later than the last plan's the contact came (``contact_after_plan_s``:
 that error over the approach speed; each 10 ms costs about 3 cm/s along paper.yaml's slope). A
 seed is a fixed noise draw: since sim_plant starts only once every node listens, flights of one

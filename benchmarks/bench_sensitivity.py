@@ -7,7 +7,7 @@ Each row is one closed-loop flight of uav-landing-sim's plant (model mismatch on
 sees the true state but for one constant error along the platform's normal
 (:class:`uav_landing.sim.feedback.BiasedFeedback`): a clearance bias (+: the drone believed
 further from the plane than it is) or a normal-velocity bias (+: believed approaching slower).
-Through the node graph the UKFs' clearance is off by 0.5-2 cm in the last periods (README, "Known
+Through the node graph the UKFs' clearance is off by 0.5-2 cm in the last periods (docs/user_guide.md, "Known
 limitations"); this puts a number on what each centimetre costs. 'gap at cut' is the
 true distance of the hull from the plane when the motors stopped ('contact' if the hull had met
 the plane first); 'graph ok' checks the graph's acceptance figures (landed, position <= 8 cm,

@@ -28,7 +28,7 @@
         # K/(2 sqrt(K_angle)) = 5 / 12.6 = 0.40. Underdamped on purpose: the paper's landing
         # pitch (~30 deg, here 13 + 18.5 = 31.5 deg) exceeds the 20 deg input bound, and only an
         # attitude loop that overshoots reaches it; at damping >= 0.9 the pitch stalls near
-        # 20 deg and leaves ~11 deg of tilt at touchdown (DESIGN.md section 5).
+        # 20 deg and leaves ~11 deg of tilt at touchdown (docs/design.md section 5).
         K_phi: 40.0
         K_p: 5.0
         K_theta: 40.0
@@ -119,10 +119,10 @@ nmpc_controller:
         # while it is still millimetres above then meets it under power at the planned approach
         # speed (weights.touchdown_speed_mps) instead of in free fall: uav-landing-sim on
         # paper.yaml with the clearance believed 1 cm too low lands at 0.26 m/s instead of 0.45
-        # (benchmarks/bench_sensitivity.py; README, "The touchdown").
+        # (benchmarks/bench_sensitivity.py; docs/user_guide.md, "The touchdown").
         touchdown_hold_s: 0.16
       weights:
-        # Started from the prototype's weights (DESIGN.md section 5) and tuned in the closed loop
+        # Started from the prototype's weights (docs/design.md section 5) and tuned in the closed loop
         # with the mismatched plant (~150 variants). Q_A over [P_q - P_target (3), V_q (3), euler_q (3),
         # omega_q (3)] and R_A are the prototype's x 0.32: J_A pulls the attitude to zero along the
         # horizon, and the weaker it is the closer the nose-up swing gets to the paper's 31.5 deg

@@ -90,7 +90,7 @@ platform_estimator:
       process_noise_speed: 0.03
       process_noise_turn_rate: 0.1
       # The marker detector's noise (a 0.3 m marker at 1-2 m, IPPE square with sub-pixel
-      # corners, DESIGN.md section 2: about 1 cm across the image, 2-3 cm in depth, a few
+      # corners, docs/design.md section 2: about 1 cm across the image, 2-3 cm in depth, a few
       # degrees in rotation). To be revised against the detector's measured figures.
       marker_position_std_m: [0.01, 0.01, 0.03]
       marker_rotation_std_rad: 0.03
@@ -125,7 +125,7 @@ platform_estimator:
 sim_plant:
   ros__parameters:
     sensors:
-      # DESIGN.md section 3 asks for IMU >= 100 Hz; the drone's raw navdata gives 200 Hz. 100 Hz
+      # docs/design.md section 3 asks for IMU >= 100 Hz; the drone's raw navdata gives 200 Hz. 100 Hz
       # halves the estimator's load (one prediction, ~1.5 ms, per IMU message).
       imu_rate_hz: 100.0
       # The sonar: an echo from 6 m takes 35 ms, so it cannot ping much faster than 25 Hz.

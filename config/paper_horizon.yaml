@@ -4,10 +4,10 @@
 #       --params config/ardrone_pioneer.yaml config/paper_horizon.yaml
 # A plan that cannot see the touchdown from far away dashes nose-down and low first, so the
 # marker leaves the top of the image 1.05 s before touchdown on paper.yaml; no constraint keeps
-# it there. Measured without ROS: paper.yaml lands in 1.37 s at 0.15 m/s and 2.6 deg (README,
+# it there. Measured without ROS: paper.yaml lands in 1.37 s at 0.15 m/s and 2.6 deg (docs/user_guide.md,
 # "The horizon"). Its periods cost a third of the default's (fatrop 3.6 against ~10 ms median on
 # two cores): the setting for a machine too slow for K_max = 16. Through the graph it lands
-# harder on most noise seeds (README, "The horizon").
+# harder on most noise seeds (docs/user_guide.md, "The horizon").
 nmpc_controller:
   ros__parameters:
     mpc:

@@ -13,7 +13,7 @@ sim_plant:
         drag_scale: 1.3
         gain_scale: [0.9, 1.08, 0.95, 0.92, 1.05, 0.9]
       touchdown:
-        # DESIGN.md section 8.
+        # docs/design.md section 8.
         rect_margin_m: 0.05
         max_speed_mps: 0.75
         max_tilt_deg: 10.0

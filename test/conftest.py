@@ -1,4 +1,4 @@
-"""Test-wide set-up: isolate DDS traffic before anything imports rclpy (DESIGN.md section 2)."""
+"""Test-wide set-up: isolate DDS traffic before anything imports rclpy (docs/design.md section 2)."""
 
 import os
 import tempfile

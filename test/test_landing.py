@@ -120,7 +120,7 @@ def test_a_command_latency_is_flown_out_when_the_controller_knows_it(mpc_params)
 
 @pytest.mark.slow
 def test_the_touchdown_survives_a_centimetre_of_clearance_error_the_papers_does_not(mpc_params):
-    """Through the node graph the clearance estimate is 0.2-0.9 cm off at the last ticks (README,
+    """Through the node graph the clearance estimate is 0.2-0.9 cm off at the last ticks (docs/user_guide.md,
     "Known limitations"). The paper's J_L brakes the normal speed to zero at the planned contact
     and cuts the motors at K_opt = 0: believed 1 cm closer than it is, the drone falls that
     centimetre (sqrt(2 g cos 31.5 deg 0.01) = 0.41 m/s, measured 0.45). The default touchdown

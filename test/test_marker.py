@@ -40,7 +40,7 @@ def truth_in_camera(cam, x_q, P_p, R_p):
 
 
 def test_ippe_square_object_points_follow_opencv():
-    """OpenCV's documented order for SOLVEPNP_IPPE_SQUARE, and DESIGN.md section 8's -90 deg yaw."""
+    """OpenCV's documented order for SOLVEPNP_IPPE_SQUARE, and docs/design.md section 8's -90 deg yaw."""
     s = 0.3
     np.testing.assert_allclose(ippe_square_points(s), [[-s / 2, s / 2, 0], [s / 2, s / 2, 0],
                                                       [s / 2, -s / 2, 0], [-s / 2, -s / 2, 0]], atol=1e-15)
@@ -120,7 +120,7 @@ def test_returned_frame_is_the_platform_frame(cam, platform, detector):
     x_q, P_p, R_p = paper_pose()
     obs = detector.detect(render_camera_image(x_q, P_p, R_p, platform, cam))
     _, R_cp = truth_in_camera(cam, x_q, P_p, R_p)
-    # the raw marker frame from the same corners is C_p yawed by -90 deg (DESIGN.md section 8)
+    # the raw marker frame from the same corners is C_p yawed by -90 deg (docs/design.md section 8)
     ok, rvec, _ = cv2.solvePnP(ippe_square_points(platform.marker.size_m), obs.corners_px, detector.K,
                                None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     R_cm = cv2.Rodrigues(rvec)[0]

@@ -27,7 +27,7 @@ def test_shipped_file_holds_the_papers_values(model_params):
     assert (c.width, c.height, c.fx, c.fy, c.cx, c.cy) == (640, 360, 569.9, 568.0, 331.4, 135.9)
     assert c.offset_m[0] == 0.21
     assert 0.38 <= p.quadrotor.mass <= 0.45
-    # damping of the attitude loop near 0.4 (DESIGN.md section 5)
+    # damping of the attitude loop near 0.4 (docs/design.md section 5)
     g = p.low_level
     assert g.K_q / (2 * math.sqrt(g.K_theta)) == pytest.approx(0.4, abs=0.02)
 

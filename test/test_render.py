@@ -147,7 +147,7 @@ def test_rendered_marker_edges_are_sub_pixel_exact(cam, platform, name):
 
 
 def test_marker_reads_upright_from_behind(cam, platform, detector):
-    """DESIGN.md section 8: from behind, the marker's printed top edge is its far (front) edge."""
+    """docs/design.md section 8: from behind, the marker's printed top edge is its far (front) edge."""
     x_q, P_p, R_p = paper_pose()
     found = detect_corners(detector, render_camera_image(x_q, P_p, R_p, platform, cam))
     top, bottom = found[[0, 1]].mean(axis=0), found[[2, 3]].mean(axis=0)

@@ -34,7 +34,7 @@ def test_the_five_scenarios_ship_and_are_found_from_the_package():
 def test_every_shipped_scenario_parses_and_starts_with_the_marker_in_view(path, model_params, sim_params):
     s = load_scenario(path)
     assert s.name == path.stem
-    # the paper's premise: the whole marker is in view at the start (DESIGN.md section 8)
+    # the paper's premise: the whole marker is in view at the start (docs/design.md section 8)
     plant = Plant(s, model_params, sim_params)
     cam = CameraModel(model_params.camera)
     P_p, R_p = plant.platform_pose()

@@ -118,7 +118,7 @@ def test_paper_run_through_the_graph_lands_and_leaves_no_process(tmp_path):
     # Landed, on target, never through the platform, within the bounds (issue 4's figures). The
     # touchdown speed and attitude are not asserted: paper.yaml's own noise seed met them in 14
     # of 14 flights, other seeds in about 2 of 3, at margins of a few cm/s and tenths of a degree
-    # (README, known limitations), too close to bet a test on.
+    # (docs/user_guide.md, known limitations), too close to bet a test on.
     assert m["outcome"] == "landed", (m.get("failure"), m.get("crash_reason"), proc.stdout, proc.stderr)
     assert proc.returncode == 0
     assert m["position_error_m"] <= 0.08 and m["min_clearance_m"] >= -0.005 and m["input_bound_max"] <= 1.0

@@ -4,7 +4,7 @@ The quadrotor is bounded by |x/a|^n + |y/b|^n + |z/c|^n <= 1 (n = 2 nu) in its b
 a plane with unit normal V (body frame, pointing towards the quadrotor) at signed distance D of
 the quadrotor's centre, the deepest point of the body below the plane's level is the support
 value h(V) = (|aA|^p + |bB|^p + |cC|^p)^(1/p), p = n/(n-1) (the Hoelder conjugate of n; the
-paper's appendix drops the radii, DESIGN.md section 5 restores them), and
+paper's appendix drops the radii, docs/design.md section 5 restores them), and
 lambda_qp = (h(V) - D) / ||V||, negative iff the body and the plane do not meet.
 """
 

@@ -27,7 +27,7 @@ def contact_after_plan(ticks: Iterable[tuple[float, int]], t_contact: float, dt:
     ``t_contact``. The plan's contact is its first K_opt = 0 period (the touchdown hold's come
     after it), else the last period before the contact plus K_opt periods. None without a period
     before the contact. Through the graph this is what the clearance estimate's error becomes: on
-    a 31.5 deg platform every 10 ms of it costs about 3 cm/s along the slope (README, "Known
+    a 31.5 deg platform every 10 ms of it costs about 3 cm/s along the slope (docs/user_guide.md, "Known
     limitations").
     """
     before = [(float(t), int(K)) for t, K in ticks if t <= t_contact + 1e-9]

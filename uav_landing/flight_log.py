@@ -271,7 +271,7 @@ def flight_metrics(log: FlightLog, model_params: Any, scenario_name: str,
     m["estimator"] = {"quad_position_rms_m": qp, "quad_attitude_rms_deg": qa, "platform_position_rms_m": mp,
                       "odom_offset_m": None if offset is None else [float(v) for v in offset],
                       "quad_samples": len(log.est_q), "platform_samples": len(log.est_m)}
-    # The clearance error before touchdown: what decides how hard it lands (README, "Known limitations").
+    # The clearance error before touchdown: what decides how hard it lands (docs/user_guide.md, "Known limitations").
     from uav_landing.report import CLEARANCE_WINDOW_S, clearance_errors, clearance_summary, report_data
 
     c = clearance_summary(clearance_errors(report_data(log, model_params, m)))

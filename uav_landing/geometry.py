@@ -1,4 +1,4 @@
-"""Rotations, ZYX Euler angles and their kinematics (DESIGN.md section 4).
+"""Rotations, ZYX Euler angles and their kinematics (docs/design.md section 4).
 
 Frames follow REP-103: world ENU (z up), bodies FLU. Euler angles are ZYX,
 ``R = Rz(psi) @ Ry(theta) @ Rx(phi)``, so positive pitch is nose down and positive roll is

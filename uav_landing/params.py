@@ -99,7 +99,7 @@ class SuperellipsoidParams:
 
 @dataclass(frozen=True)
 class MarkerParams:
-    """The fiducial at the platform's centre (DESIGN.md section 8 gives its orientation)."""
+    """The fiducial at the platform's centre (docs/design.md section 8 gives its orientation)."""
 
     dictionary: str = spec("-", desc="OpenCV ArUco dictionary name", choices=(
         "DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50",
@@ -185,7 +185,7 @@ class HorizonParams:
 
 @dataclass(frozen=True)
 class CostWeights:
-    """Weights of J = J_L + J_A + J_V (9b)-(12), with DESIGN.md's terminal clearance term."""
+    """Weights of J = J_L + J_A + J_V (9b)-(12), with docs/design.md's terminal clearance term."""
 
     Q_A: tuple[float, ...] = spec("-", 0.0, 1e4, "diagonal of Q_A over x_A = [P_q - P_p, V_q, euler_q, omega_q] (10a)", length=12)
     R_A: tuple[float, ...] = spec("-", 0.0, 1e4, "diagonal of R_A over Delta u_q (10a)", length=4)
@@ -274,7 +274,7 @@ class PlantMismatch:
 
 @dataclass(frozen=True)
 class TouchdownLimits:
-    """How a touchdown is judged (DESIGN.md section 8)."""
+    """How a touchdown is judged (docs/design.md section 8)."""
 
     rect_margin_m: float = spec("m", 0.0, 0.5, "contact point must lie inside the platform shrunk by this much")
     max_speed_mps: float = spec("m/s", 0.0, 5.0, "largest speed relative to the platform point at contact")
@@ -305,7 +305,7 @@ class SimParams:
 
 @dataclass(frozen=True)
 class SensorParams:
-    """The simulated quadrotor's sensors (DESIGN.md section 8): rates and the ``nominal`` noise level."""
+    """The simulated quadrotor's sensors (docs/design.md section 8): rates and the ``nominal`` noise level."""
 
     imu_rate_hz: float = spec("Hz", 50.0, 1000.0, "rate of /ardrone/imu (orientation, body rates, specific force)")
     altitude_rate_hz: float = spec("Hz", 1.0, 200.0, "rate of /ardrone/altitude")

@@ -284,7 +284,7 @@ def report_data(log: FlightLog, model_params: ModelParams, metrics: dict[str, An
 
 
 CLEARANCE_WINDOW_S = 0.6
-"""The last stretch before touchdown whose clearance estimate decides the landing (README, *Known
+"""The last stretch before touchdown whose clearance estimate decides the landing (docs/user_guide.md, *Known
 limitations*: on paper.yaml 5 mm off along the normal there adds 0.15-0.2 m/s at contact,
 ``bench_sensitivity.py``)."""
 

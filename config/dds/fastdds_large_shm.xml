@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!-- Fast DDS profile for the stack: a shared-memory segment that holds several 640x360 bgr8
      images (691 kB each). With the default 512 KiB segment, 27-44 % of the camera frames were
-     lost between processes (benchmarks/bench_recording.py, README's known limitations). -->
+     lost between processes (benchmarks/bench_recording.py, docs/user_guide.md's known limitations). -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>

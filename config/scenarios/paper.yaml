@@ -1,6 +1,6 @@
 # The paper's experiment (Section IV): the Pioneer climbs a 13 deg slope carrying the platform
 # tilted 18.5 deg (front edge up), so the platform leans back by 13 + 18.5 = 31.5 deg towards
-# the drone, which starts behind it and has to land nose-up (DESIGN.md sections 1 and 8).
+# the drone, which starts behind it and has to land nose-up (docs/design.md sections 1 and 8).
 #
 # Plain YAML (not a ROS parameter file). Units SI, angles in degrees where a key ends in _deg.
 # Run it:  uav-landing-sim --scenario config/scenarios/paper.yaml --plot paper.png
@@ -27,7 +27,7 @@ robot:
 quad:
   # In a frame with the robot's heading and world z up, relative to the platform centre.
   # 1.5 m behind and 0.3 m above: the whole marker is in view at the start (a level drone
-  # 1.5-2 m behind sees it only from <= ~0.3-0.4 m above, DESIGN.md section 8).
+  # 1.5-2 m behind sees it only from <= ~0.3-0.4 m above, docs/design.md section 8).
   start_relative_m: [-1.5, 0.0, 0.3]
   # Steady level flight at about the robot's speed (the robot climbs at 0.25 m/s along the
   # slope: 0.244 m/s forward, 0.056 m/s up).

@@ -1,8 +1,8 @@
 """The node graph's topics as a recorder needs them: message type and QoS kind, before any publisher exists.
 
 A recorder cannot learn a topic's type from the graph until a publisher has been discovered, and
-by then the first messages are gone; so the types come from this table (DESIGN.md section 3).
-The QoS kind follows DESIGN.md section 8: sensor streams and estimates are recorded best effort
+by then the first messages are gone; so the types come from this table (docs/design.md section 3).
+The QoS kind follows docs/design.md section 8: sensor streams and estimates are recorded best effort
 (a best-effort reader matches every publisher, whatever it offers), commands, status,
 diagnostics and the outcome reliably (each one matters, and their publishers are reliable).
 """

@@ -1,4 +1,4 @@
-"""The ardrone_autonomy cmd_vel convention (DESIGN.md section 7), in one place, and the watchdog.
+"""The ardrone_autonomy cmd_vel convention (docs/design.md section 7), in one place, and the watchdog.
 
 u_q = [zdot_des, phi_des, theta_des, r_des] in our FLU/ENU convention (positive pitch = nose
 down, positive roll = right side down). The driver hands the SDK theta = -linear.x,

@@ -1,7 +1,7 @@
 """Schema of the driver bridge (same :func:`uav_landing.params.spec` machinery as the shared schema).
 
 Unlike the model's physical values these have defaults: they are the AR.Drone SDK's own settings
-(DESIGN.md section 7), and a bridge that talks to a stock drone should not need a file.
+(docs/design.md section 7), and a bridge that talks to a stock drone should not need a file.
 """
 
 from __future__ import annotations

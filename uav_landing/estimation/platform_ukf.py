@@ -17,7 +17,7 @@ mirrored pose, a misdetection) is not fused; a stream of nothing but such poses 
 ``marker_gate_reset_s`` means the filter is wrong, and it restarts from the pose.
 
 Second measurement, over the platform only: the altimeter's range along world -z from the
-quadrotor's centre down to the platform plane (DESIGN.md section 8), h = n_p . (P_q - P_p) / n_p,z.
+quadrotor's centre down to the platform plane (docs/design.md section 8), h = n_p . (P_q - P_p) / n_p,z.
 It is the drone's height above the surface it lands on, the one quantity the motors-off
 decision hinges on, measured directly in the last few tenths of a second when the marker is
 already out of view. A range is fused only when the point below the drone lies inside the

@@ -142,7 +142,7 @@ def marker_corners(P_p: np.ndarray, R_p: np.ndarray, size_m: float) -> np.ndarra
     """The marker's corners in the world, OpenCV order (top-left, top-right, bottom-right, bottom-left).
 
     The marker lies in the platform plane at its centre, top edge towards the platform's front
-    (DESIGN.md section 8): the marker's x (image right) is -y_p, its y (image top) is +x_p.
+    (docs/design.md section 8): the marker's x (image right) is -y_p, its y (image top) is +x_p.
     """
     s = size_m / 2.0
     local = np.array([[s, s, 0.0], [s, -s, 0.0], [-s, -s, 0.0], [-s, s, 0.0]])

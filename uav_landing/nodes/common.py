@@ -26,7 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from uav_landing.params import ParamInfo, ParameterError, build, iter_params
 
-# Sensor topics: best effort and volatile, so a subscriber matches any publisher (DESIGN.md 8);
+# Sensor topics: best effort and volatile, so a subscriber matches any publisher (docs/design.md 8);
 # a short queue because only the newest sample matters.
 SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
                         history=HistoryPolicy.KEEP_LAST, depth=5)

@@ -78,7 +78,7 @@ class FlightRecorder(Node):
         d("topics", list(GRAPH_TOPICS), ParameterDescriptor(
             type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
             description="topics to record: known names, or 'name:pkg/msg/Type' for others; "
-                        "default every topic of the node graph (DESIGN.md section 3)"))
+                        "default every topic of the node graph (docs/design.md section 3)"))
         g = lambda name: self.get_parameter(name).value  # noqa: E731
         topics = parse_topics(list(g("topics") or []))
         for msgtype in set(topics.values()):  # every type checked before the directory exists

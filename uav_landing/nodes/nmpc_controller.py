@@ -1,4 +1,4 @@
-"""nmpc_controller: the estimates -> the variable-horizon NMPC -> /uav_landing/command (DESIGN.md 3).
+"""nmpc_controller: the estimates -> the variable-horizon NMPC -> /uav_landing/command (docs/design.md 3).
 
 - Parameters: ``model.*`` (ModelParams) and ``mpc.*`` (MpcParams), defaults from the installed
   ardrone_pioneer.yaml; one NmpcController is built from them at start-up. Live, from the next

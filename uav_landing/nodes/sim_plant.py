@@ -1,4 +1,4 @@
-"""sim_plant: the simulated hardware on the ardrone_autonomy / Pioneer topics (DESIGN.md sections 3, 7, 8).
+"""sim_plant: the simulated hardware on the ardrone_autonomy / Pioneer topics (docs/design.md sections 3, 7, 8).
 
 The node owns time. A wall timer (``TICK_S``; never sim time) advances the :class:`Plant` by
 whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (every

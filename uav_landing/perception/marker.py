@@ -1,6 +1,6 @@
 """The platform's marker in the front camera's image: detection, pose of C_p, covariance.
 
-Detection is ``cv2.aruco.ArucoDetector`` with ``CORNER_REFINE_SUBPIX`` (DESIGN.md section 2:
+Detection is ``cv2.aruco.ArucoDetector`` with ``CORNER_REFINE_SUBPIX`` (docs/design.md section 2:
 without it a 0.3 m marker at 2 m showed a 17 mm depth bias). The pose comes from
 ``cv2.solvePnP``'s ``SOLVEPNP_IPPE_SQUARE``, which needs the object points in OpenCV's marker
 frame (x to the marker image's right, y to its top, z out of it) in the order ArUco returns the
@@ -9,7 +9,7 @@ corners: top-left, top-right, bottom-right, bottom-left, i.e. (-s/2, s/2), (s/2,
 the tests. IPPE's closed form is then polished by Levenberg-Marquardt on the reprojection error,
 so the pose is the least-squares one that the covariance below describes.
 
-The pose returned is that of the platform frame C_p (DESIGN.md section 8), not OpenCV's marker
+The pose returned is that of the platform frame C_p (docs/design.md section 8), not OpenCV's marker
 frame: the marker frame is C_p yawed by -90 deg about z, taken here from
 :func:`uav_landing.models.mobile_robot.marker_corners`, the same definition the simulator draws with.
 
@@ -75,7 +75,7 @@ def _marker_frame_in_platform() -> np.ndarray:
 
 
 R_PM = _marker_frame_in_platform()
-"""Rotation from OpenCV's marker frame to C_p: Rz(-90 deg) by DESIGN.md section 8."""
+"""Rotation from OpenCV's marker frame to C_p: Rz(-90 deg) by docs/design.md section 8."""
 
 
 def ippe_square_points(size_m: float) -> np.ndarray:

@@ -1,7 +1,7 @@
 """ROS-free simulation: scenario files, the simulated plant and the closed-loop runner.
 
 ``uav-landing-sim`` (:mod:`uav_landing.sim.cli`) flies a controller against the plant from a
-scenario file and judges the touchdown (DESIGN.md section 8).
+scenario file and judges the touchdown (docs/design.md section 8).
 """
 
 from uav_landing.sim.closed_loop import FlightResult, run

@@ -4,7 +4,7 @@ The quadrotor is :class:`QuadrotorModel` with the plant's own parameters (the no
 scaled by ``SimParams.mismatch``), integrated by RK4 at ``SimParams.rate_hz``, in constant wind
 plus Gauss-Markov gusts. The robot follows the scenario's trajectory with the exact
 :meth:`MobileRobotModel.step`, split where a segment changes. After every physics step the
-plant checks for an outcome; the first contact decides (DESIGN.md section 8).
+plant checks for an outcome; the first contact decides (docs/design.md section 8).
 """
 
 from __future__ import annotations
@@ -366,7 +366,7 @@ class Plant:
             self.min_clearance = clearance if self.min_clearance is None else min(self.min_clearance, clearance)
 
     def judge(self) -> Outcome | None:
-        """The outcome at the current state, if any (DESIGN.md section 8)."""
+        """The outcome at the current state, if any (docs/design.md section 8)."""
         P_p, R_p = self.platform_pose()
         n_p = R_p[:, 2]
         centre = R_p.T @ (self.x_q[0:3] - P_p)

@@ -8,13 +8,13 @@ the world: CameraModel.project in homogeneous form), composited back to front:
    ground is seen (above the horizon, beyond the ground square). A texture at infinity moves
    only with the camera's rotation; keeping it fixed in the image instead costs one copy a frame
    and the detector does not care, it only needs clutter: edges, corners, dark quads.
-2. the ground, a plane through the world origin (DESIGN.md section 8) tiled with a periodic
+2. the ground, a plane through the world origin (docs/design.md section 8) tiled with a periodic
    texture fixed in the world, so it moves in the image as it should when the drone moves,
    and puts the platform in front of realistic clutter (tile seams make many candidate quads).
 3. the platform: a plain colour with a dark border (filled polygons: the warp of a constant
    texture, done exactly and for any platform size at no memory cost), then the ArUco marker
    in its white quiet zone, a warped texture whose corners are placed by
-   :func:`uav_landing.models.mobile_robot.marker_corners` (DESIGN.md section 8: top edge to the front).
+   :func:`uav_landing.models.mobile_robot.marker_corners` (docs/design.md section 8: top edge to the front).
 
 Only what lies in front of the camera is drawn: each object's polygon is clipped, in the
 optical frame, to the near plane z >= NEAR_PLANE_M, then to the image, and the warp is copied

@@ -1,4 +1,4 @@
-"""The quadrotor's simulated sensors, from the true states (DESIGN.md sections 3 and 8).
+"""The quadrotor's simulated sensors, from the true states (docs/design.md sections 3 and 8).
 
 What ``/ardrone/imu``, ``/ardrone/altitude`` and ``/ardrone/velocity`` carry: the orientation
 (body to ENU world), body rates and specific force (+g on body z when level); the vertical
