@@ -16,9 +16,7 @@ platform:                # replaces the model parameters' platform, for the cont
   tilt_deg: 0.0
   tilt_axis: pitch
   offset_m: [0.0, 0.0, 0.45]
-  # 0.4 m, not 0.3: a level platform is seen at 11 deg from the start, where the
-  # rendered 0.3 m marker's corners are 1.7 px off its pose (the detector's gate is
-  # 1.5 px) and the graph never starts; 0.4 m is detected in every frame.
+  # 0.4 m, not 0.3: seen at 11 deg from the start, a 0.3 m marker fails the detector's 1.5 px gate.
   marker: {dictionary: DICT_4X4_50, id: 0, size_m: 0.4}
 
 robot:

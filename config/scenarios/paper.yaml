@@ -26,19 +26,14 @@ robot:
 
 quad:
   # In a frame with the robot's heading and world z up, relative to the platform centre.
-  # 1.5 m behind and 0.3 m above: the whole marker is in view at the start (a level drone
-  # 1.5-2 m behind sees it only from <= ~0.3-0.4 m above, docs/design.md section 8).
-  start_relative_m: [-1.5, 0.0, 0.3]
-  # Steady level flight at about the robot's speed (the robot climbs at 0.25 m/s along the
-  # slope: 0.244 m/s forward, 0.056 m/s up).
-  start_velocity_mps: [0.25, 0.0, 0.0]
+  start_relative_m: [-1.5, 0.0, 0.3]     # 1.5 m behind, 0.3 m above: the whole marker in view (docs/design.md section 8)
+  start_velocity_mps: [0.25, 0.0, 0.0]   # steady level flight at about the robot's speed
   start_yaw_deg: 0.0     # relative to the robot's heading
 
 disturbances:
   wind_mps: [0.0, 0.0, 0.0]   # indoors
   gust_std_mps: 0.0
-  # Only a sensor simulation uses the next two; the closed loop of uav-landing-sim feeds the
-  # controller the true states, and its summary says so.
+  # The next two are ignored by uav-landing-sim, which feeds the controller the true states.
   sensor_noise: nominal
   marker_dropout_prob: 0.0
   latency_s: 0.0
