@@ -1,10 +1,16 @@
 """rosbag2 recording and replay: bytes survive rclpy -> bag -> rclpy, bad bags say why, the nodes record and play."""
 
+import importlib.util
+import json
 import os
 import signal
+import sqlite3
+import struct
 import subprocess
 import sys
 import time
+import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,7 +30,8 @@ from std_msgs.msg import Int32, String
 from uav_landing.bag import (GRAPH_TOPICS, BagError, BagReader, BagWriter, bag_info, deserialize, message_class,
                              message_definition, read_messages)
 from uav_landing.bag.recorder import subscription_qos
-from uav_landing.bag.writer import OFFERED_QOS
+from uav_landing.bag import typehash
+from uav_landing.bag.writer import OFFERED_QOS, typestore
 from uav_landing.nodes.bag_player import BagPlayer
 from uav_landing.nodes.bag_player import main as player_main
 from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
@@ -166,6 +173,400 @@ def test_every_graph_topic_has_a_usable_type():
         parse_topics(["/unknown"])
 
 
+# -- (e) the bag is the one Jazzy's rosbag2 writes ----------------------------------------------
+JAZZY_KEYS = ["version", "storage_identifier", "duration", "starting_time", "message_count",
+              "topics_with_message_count", "compression_format", "compression_mode", "relative_file_paths",
+              "files", "custom_data", "ros_distro"]  # rosbag2_storage's yaml.hpp, in its order
+TOPIC_KEYS = ["name", "type", "serialization_format", "offered_qos_profiles", "type_description_hash"]
+INFINITE = {"sec": 9223372036, "nsec": 854775807}
+SEPARATOR = "=" * 80 + "\n"
+
+
+def installed_share(package):
+    """share/<package> found from the package's Python module (where the ROS wheels put it), not via our code."""
+    spec = importlib.util.find_spec(package)
+    for parent in Path(spec.origin).resolve().parents:
+        if (parent / "share" / package / "msg").is_dir():
+            return parent / "share" / package
+    raise AssertionError(f"no share/{package} above {spec.origin}")
+
+
+def installed_hash(msgtype):
+    """The RIHS01 hash in the message package's own type description (share/<pkg>/msg/<Type>.json)."""
+    pkg, _, name = msgtype.split("/")
+    doc = json.loads((installed_share(pkg) / "msg" / f"{name}.json").read_text())
+    (value,) = [h["hash_string"] for h in doc["type_hashes"] if h["type_name"] == msgtype]
+    assert value.startswith("RIHS01_") and len(value) == 7 + 64
+    return value
+
+
+def installed_msg(msgtype):
+    pkg, _, name = msgtype.split("/")
+    return (installed_share(pkg) / "msg" / f"{name}.msg").read_bytes().decode()
+
+
+def expected_qos(reliability, depth):
+    return [{"history": "keep_last", "depth": depth, "reliability": reliability, "durability": "volatile",
+             "deadline": INFINITE, "lifespan": INFINITE, "liveliness": "automatic",
+             "liveliness_lease_duration": INFINITE, "avoid_ros_namespace_conventions": False}]
+
+
+# topic -> (type, qos kind, messages); /stamp's type has exactly one dependency, /idle gets no message
+JAZZY_TOPICS = {"/pioneer/odom": ("nav_msgs/msg/Odometry", "sensor", 2),
+                "/uav_landing/status": ("std_msgs/msg/String", "reliable", 1),
+                "/stamp": ("std_msgs/msg/Header", "reliable", 1),
+                "/idle": ("sensor_msgs/msg/Image", "sensor", 0)}
+
+
+def jazzy_bag(path, storage, custom=None):
+    samples = {"nav_msgs/msg/Odometry": Odometry(), "std_msgs/msg/String": String(data="HOVER"),
+               "std_msgs/msg/Header": stamp_header()}
+    with BagWriter(path, storage) as w:
+        for topic, (msgtype, kind, _) in JAZZY_TOPICS.items():
+            w.add_topic(topic, msgtype, kind)
+        t = T0
+        for topic, (msgtype, _, n) in JAZZY_TOPICS.items():
+            for _ in range(n):
+                w.write(topic, t, serialize_message(samples[msgtype]))
+                t += 1_000_000
+        for k, v in (custom or {}).items():
+            w.set_custom_data(k, v)
+    return path
+
+
+def stamp_header():
+    from std_msgs.msg import Header
+
+    return Header(stamp=stamp(T0), frame_id="map")
+
+
+def bag_metadata(path):
+    text = (path / "metadata.yaml").read_text()
+    return text, yaml.safe_load(text)["rosbag2_bagfile_information"]
+
+
+def mcap_string(b, o):
+    (n,) = struct.unpack_from("<I", b, o)
+    return b[o + 4:o + 4 + n].decode(), o + 4 + n
+
+
+def mcap_map(b, o):
+    (n,) = struct.unpack_from("<I", b, o)
+    end, o, out = o + 4 + n, o + 4, {}
+    while o < end:
+        k, o = mcap_string(b, o)
+        out[k], o = mcap_string(b, o)
+    return out
+
+
+def mcap_records(data, start, end):
+    o = start
+    while o < end:
+        op, n = struct.unpack_from("<BQ", data, o)
+        yield op, data[o + 9:o + 9 + n]
+        o += 9 + n
+
+
+def parse_mcap(path):
+    """The records of an mcap file, read with the spec (mcap.dev/spec) in hand, no mcap library."""
+    data = path.read_bytes()
+    assert data[:8] == data[-8:] == b"\x89MCAP0\r\n"
+    out = {"schemas": {}, "channels": {}, "chunk_channels": [], "metadata": [], "messages": 0}
+    footer = len(data) - 8 - 29
+    summary_start, summary_offset_start, summary_crc = struct.unpack_from("<QQI", data, footer + 9)
+    out["summary_crc_ok"] = summary_crc == zlib.crc32(data[summary_start:footer + 9 + 16])
+    for op, rec in mcap_records(data, 8, footer):
+        if op == 0x01:
+            profile, o = mcap_string(rec, 0)
+            out["header"] = (profile, mcap_string(rec, o)[0])
+        elif op == 0x03:
+            name, o = mcap_string(rec, 2)
+            encoding, o = mcap_string(rec, o)
+            out["schemas"][struct.unpack_from("<H", rec)[0]] = (name, encoding, mcap_string(rec, o)[0])
+        elif op == 0x04:
+            cid, sid = struct.unpack_from("<HH", rec)
+            topic, o = mcap_string(rec, 4)
+            encoding, o = mcap_string(rec, o)
+            out["channels"][cid] = (sid, topic, encoding, mcap_map(rec, o))
+        elif op == 0x06:
+            _, _, size, _ = struct.unpack_from("<QQQI", rec)
+            compression, o = mcap_string(rec, 28)
+            assert compression == ""
+            for op2, rec2 in mcap_records(rec, o + 8, o + 8 + size):
+                if op2 == 0x04:
+                    out["chunk_channels"].append(struct.unpack_from("<H", rec2)[0])
+                elif op2 == 0x05:
+                    out["messages"] += 1
+        elif op == 0x0C:
+            name, o = mcap_string(rec, 0)
+            out["metadata"].append((name, mcap_map(rec, o)))
+    return out
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_metadata_yaml_is_jazzy_rosbag2s_with_the_installed_type_hashes(tmp_path, storage):
+    path = jazzy_bag(tmp_path / "flight", storage)
+    _, meta = bag_metadata(path)
+    assert list(meta) == JAZZY_KEYS
+    assert meta["version"] == 9 and meta["ros_distro"] == "jazzy" and meta["storage_identifier"] == storage
+    name = f"flight_0.{'mcap' if storage == 'mcap' else 'db3'}"  # rosbag2's <bag>_<index> file naming
+    assert meta["relative_file_paths"] == [name] and (path / name).is_file()
+    assert meta["files"] == [{"path": name, "starting_time": {"nanoseconds_since_epoch": T0},
+                              "duration": {"nanoseconds": 3_000_000}, "message_count": 4}]
+    assert meta["starting_time"] == {"nanoseconds_since_epoch": T0} and meta["duration"] == {"nanoseconds": 3_000_000}
+    assert meta["message_count"] == 4 and meta["compression_format"] == meta["compression_mode"] == ""
+    assert meta["custom_data"] is None  # rosbag2's empty custom_data: a null node
+    assert [t["topic_metadata"]["name"] for t in meta["topics_with_message_count"]] == list(JAZZY_TOPICS)
+    for entry in meta["topics_with_message_count"]:
+        topic = entry["topic_metadata"]
+        msgtype, kind, count = JAZZY_TOPICS[topic["name"]]
+        assert list(topic) == TOPIC_KEYS and entry["message_count"] == count
+        assert topic["type"] == msgtype and topic["serialization_format"] == "cdr"
+        assert topic["type_description_hash"] == installed_hash(msgtype)
+        assert topic["offered_qos_profiles"] == expected_qos("best_effort" if kind == "sensor" else "reliable",
+                                                             5 if kind == "sensor" else 10)
+
+    empty = BagWriter(tmp_path / "empty", storage)
+    empty.close()
+    _, meta = bag_metadata(tmp_path / "empty")
+    # before a first message rosbag2's starting time is nanoseconds::max()
+    assert meta["starting_time"] == {"nanoseconds_since_epoch": 2**63 - 1} and meta["message_count"] == 0
+    assert meta["topics_with_message_count"] == [] and meta["ros_distro"] == "jazzy"
+
+
+def test_mcap_channels_schemas_and_header_are_rosbag2s(tmp_path):
+    path = jazzy_bag(tmp_path / "flight", "mcap")
+    _, meta = bag_metadata(path)
+    qos_by_topic = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+                    for t in meta["topics_with_message_count"]}
+    rec = parse_mcap(path / "flight_0.mcap")
+    profile, library = rec["header"]
+    assert profile == "ros2" and library.strip()  # rosbag2 reads neither the library nor checks it
+    assert rec["summary_crc_ok"] and rec["messages"] == 4
+    channels = {topic: (sid, enc, md) for sid, topic, enc, md in rec["channels"].values()}
+    assert set(channels) == set(JAZZY_TOPICS)
+    for topic, (msgtype, kind, _) in JAZZY_TOPICS.items():
+        sid, encoding, md = channels[topic]
+        assert encoding == "cdr" and set(md) == {"offered_qos_profiles", "topic_type_hash"}
+        assert md["topic_type_hash"] == installed_hash(msgtype)
+        # a YAML string of the profile list, equal to metadata.yaml's
+        qos = yaml.safe_load(md["offered_qos_profiles"])
+        assert qos == qos_by_topic[topic] == expected_qos("best_effort" if kind == "sensor" else "reliable",
+                                                          5 if kind == "sensor" else 10)
+        name, schema_encoding, text = rec["schemas"][sid]
+        assert name == msgtype and schema_encoding == "ros2msg"
+        assert text.startswith(installed_msg(msgtype))  # the installed .msg itself, comments and all
+    # the definition is the .msg with each used type appended after a separator, as rosbag2_cpp builds it
+    assert rec["schemas"][channels["/stamp"][0]][2] == (installed_msg("std_msgs/msg/Header") + "\n" + SEPARATOR
+                                                         + "MSG: builtin_interfaces/Time\n"
+                                                         + installed_msg("builtin_interfaces/msg/Time"))
+    odom = rec["schemas"][channels["/pioneer/odom"][0]][2]
+    for dep in ("std_msgs/Header", "geometry_msgs/PoseWithCovariance", "geometry_msgs/Point",
+                "builtin_interfaces/Time"):
+        assert f"\n{SEPARATOR}MSG: {dep}\n" in odom
+    assert odom.count(SEPARATOR) == 9
+    # every channel with messages is in the data section too (the summary repeats them all)
+    assert set(rec["chunk_channels"]) >= {cid for cid, c in rec["channels"].items() if c[1] != "/idle"}
+    # rosbag2's metadata record, written at open and again at close: the last one is the bag's
+    assert [name for name, _ in rec["metadata"]] == ["rosbag2", "rosbag2"]
+    assert yaml.safe_load(rec["metadata"][-1][1]["serialized_metadata"]) == meta
+    assert yaml.safe_load(rec["metadata"][0][1]["serialized_metadata"])["topics_with_message_count"] == []
+
+
+def test_mcap_passes_the_official_readers_crc_checks(tmp_path, rng):
+    from mcap.reader import make_reader
+    from mcap.records import Chunk
+    from mcap.stream_reader import CRCValidationError, StreamReader
+
+    # ~4 MB of random payloads on two topics: several chunks
+    written = [("/a" if i % 3 else "/b", T0 + i * 1000, rng.bytes(int(n)))
+               for i, n in enumerate(rng.integers(1, 200_000, 40))]
+    path = tmp_path / "crc"
+    with BagWriter(path, "mcap") as w:
+        w.add_topic("/a", "std_msgs/msg/String")
+        w.add_topic("/b", "sensor_msgs/msg/Image", "sensor")
+        for topic, t, data in written:
+            w.write(topic, t, data)
+    _, meta = bag_metadata(path)
+    f = path / "crc_0.mcap"
+    with f.open("rb") as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        assert reader.get_header().profile == "ros2"
+        back = [(channel.topic, m.log_time, m.data) for _, channel, m in reader.iter_messages()]
+        summary = reader.get_summary()
+        records = [(m.name, m.metadata) for m in reader.iter_metadata()]
+    assert back == written
+    assert summary.statistics.message_count == 40 and summary.statistics.channel_message_counts == {1: 26, 2: 14}
+    assert {s.name: s.encoding for s in summary.schemas.values()} == {"std_msgs/msg/String": "ros2msg",
+                                                                     "sensor_msgs/msg/Image": "ros2msg"}
+    # uncompressed chunks, as rosbag2 writes them by default
+    assert len(summary.chunk_indexes) >= 3 and {c.compression for c in summary.chunk_indexes} == {""}
+    assert [name for name, _ in records] == ["rosbag2", "rosbag2"]
+    assert yaml.safe_load(records[-1][1]["serialized_metadata"]) == meta
+    # the chunks carry real CRCs, so the check above checked something
+    with f.open("rb") as stream:
+        chunks = [r for r in StreamReader(stream, emit_chunks=True, validate_crcs=True).records
+                  if isinstance(r, Chunk)]
+    assert len(chunks) == len(summary.chunk_indexes)
+    assert all(c.uncompressed_crc == zlib.crc32(c.data) != 0 for c in chunks)
+    # and one flipped bit in a message is caught
+    data = bytearray(f.read_bytes())
+    data[data.index(written[5][2]) + len(written[5][2]) // 2] ^= 1
+    f.write_bytes(bytes(data))
+    with f.open("rb") as stream, pytest.raises(CRCValidationError):
+        list(make_reader(stream, validate_crcs=True).iter_messages())
+
+
+def test_mcap_goes_to_disk_while_recording(tmp_path):
+    from uav_landing.bag.writer import MCAP_CHUNK_SIZE
+
+    path = tmp_path / "live"
+    w = BagWriter(path, "mcap")
+    w.add_topic("/a", "std_msgs/msg/String")
+    payload = bytes(100_000)
+    for i in range(30):
+        w.write("/a", T0 + i, payload)
+    # all but the chunk being filled is in the file already
+    assert (path / "live_0.mcap").stat().st_size > 30 * len(payload) - MCAP_CHUNK_SIZE - len(payload)
+    w.close()
+    assert [d for _, _, _, d in read_messages(path)] == [payload] * 30
+
+
+def test_sqlite3_tables_are_rosbag2s(tmp_path):
+    path = jazzy_bag(tmp_path / "flight", "sqlite3")
+    _, meta = bag_metadata(path)
+    db = sqlite3.connect(path / "flight_0.db3")
+    try:
+        assert db.execute("SELECT schema_version, ros_distro FROM schema").fetchall() == [(4, "jazzy")]
+        columns = [r[1] for r in db.execute("PRAGMA table_info(topics)")]
+        assert columns == ["id", "name", "type", "serialization_format", "offered_qos_profiles",
+                           "type_description_hash"]
+        topics = db.execute("SELECT id, name, type, serialization_format, offered_qos_profiles, "
+                            "type_description_hash FROM topics ORDER BY id").fetchall()
+        definitions = {r[0]: r[1:] for r in db.execute(
+            "SELECT topic_type, encoding, encoded_message_definition, type_description_hash FROM message_definitions")}
+        metadata = db.execute("SELECT metadata_version, metadata FROM metadata ORDER BY id").fetchall()
+        counts = dict(db.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
+    finally:
+        db.close()
+    qos_by_topic = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+                    for t in meta["topics_with_message_count"]}
+    assert [t[1] for t in topics] == list(JAZZY_TOPICS)
+    for topic_id, topic, msgtype, fmt, qos, digest in topics:
+        assert (msgtype, fmt) == (JAZZY_TOPICS[topic][0], "cdr")
+        assert digest == installed_hash(msgtype) and yaml.safe_load(qos) == qos_by_topic[topic]
+        assert counts.get(topic_id, 0) == JAZZY_TOPICS[topic][2]
+        encoding, text, definition_hash = definitions[msgtype]
+        assert encoding == "ros2msg" and text.startswith(installed_msg(msgtype)) and definition_hash == digest
+    assert [v for v, _ in metadata] == [9, 9] and yaml.safe_load(metadata[-1][1]) == meta
+
+
+@pytest.fixture
+def fresh_type_lookups():
+    typehash.clear_caches()
+    yield
+    typehash.clear_caches()
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_a_type_without_installed_description_gets_an_empty_hash(tmp_path, monkeypatch, fresh_type_lookups,
+                                                                  storage):
+    # std_msgs as if installed without its type descriptions (.msg files only); geometry_msgs not at all
+    fake = tmp_path / "share" / "std_msgs"
+    (fake / "msg").mkdir(parents=True)
+    for f in (installed_share("std_msgs") / "msg").glob("*.msg"):
+        (fake / "msg" / f.name).write_bytes(f.read_bytes())
+    real = typehash.share_directory
+    monkeypatch.setattr(typehash, "share_directory",
+                        lambda pkg: fake if pkg == "std_msgs" else None if pkg == "geometry_msgs" else real(pkg))
+    path = tmp_path / "bag"
+    with BagWriter(path, storage) as w:
+        w.add_topic("/s", "std_msgs/msg/String")
+        w.add_topic("/t", "geometry_msgs/msg/Twist")
+        w.add_topic("/c", "rosgraph_msgs/msg/Clock")
+        w.write("/s", T0, serialize_message(String(data="x")))
+    _, meta = bag_metadata(path)
+    hashes = {t["topic_metadata"]["name"]: t["topic_metadata"]["type_description_hash"]
+              for t in meta["topics_with_message_count"]}
+    # '' where nothing tells the hash, as rosbag2 records a topic whose publishers announce none
+    assert hashes == {"/s": "", "/t": "", "/c": installed_hash("rosgraph_msgs/msg/Clock")}
+    with BagReader(path) as reader:
+        assert reader.definition("/s") == installed_msg("std_msgs/msg/String")  # still from the .msg
+        # no files at all: rosbags' typestore knows the standard types
+        assert reader.definition("/t") == typestore().generate_msgdef("geometry_msgs/msg/Twist", ros_version=2)[0]
+    if storage == "mcap":
+        channels = {c[1]: c[3] for c in parse_mcap(path / "bag_0.mcap")["channels"].values()}
+        assert {t: md["topic_type_hash"] for t, md in channels.items()} == hashes
+    else:
+        db = sqlite3.connect(path / "bag_0.db3")
+        try:
+            assert dict(db.execute("SELECT name, type_description_hash FROM topics")) == hashes
+        finally:
+            db.close()
+    assert list(read_messages(path, ["/s"]))[0][3] == serialize_message(String(data="x"))
+
+
+def test_message_definition_is_the_installed_msg_files():
+    text, digest, encoding = message_definition("std_msgs/msg/Header")
+    assert encoding == "ros2msg" and digest == installed_hash("std_msgs/msg/Header")
+    assert text == (installed_msg("std_msgs/msg/Header") + "\n" + SEPARATOR + "MSG: builtin_interfaces/Time\n"
+                    + installed_msg("builtin_interfaces/msg/Time"))
+    assert message_definition("std_msgs/msg/Empty").text == installed_msg("std_msgs/msg/Empty")
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_custom_data_strings_come_back_as_strings(tmp_path, storage):
+    from ruamel.yaml import YAML
+
+    custom = {"seed": "42", "flag": "true", "none": "~", "empty": "", "octal": "0o17", "float": "1e3",
+              "exp": "1.0e3", "cr": "a\rb", "sep": "a\u2028b", "yes": "yes", "hex": "0x1F", "long": "ab " * 60,
+              "when": "2026-01-01T10:00:00+01:00", "params": "a: 1\nb: [2, 3]\n", "unit": "°C, ünïcode",
+              "quotes": "'single' \"double\" \\back", "hash": "# not a comment", "tab": "a\tb",
+              "bell": "\x07", "trailing": "x ", "list": "- a", "recorded_by": "uav_landing flight_recorder"}
+    path = jazzy_bag(tmp_path / "bag", storage, custom)
+    text, meta = bag_metadata(path)
+    assert meta["custom_data"] == custom
+    # rosbags reads metadata.yaml as YAML 1.2 (ruamel): the same strings
+    assert YAML(typ="safe").load(text)["rosbag2_bagfile_information"]["custom_data"] == custom
+    assert bag_info(path)["custom_data"] == custom
+
+
+def old_writer_bag(path, storage):
+    """A bag as this package wrote them before it wrote Jazzy's: rosbags' own Writer, ros_distro 'rosbags'."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    entries = [("/pioneer/odom", "nav_msgs/msg/Odometry", "sensor", T0, serialize_message(Odometry())),
+               ("/uav_landing/status", "std_msgs/msg/String", "reliable", T0 + 5, serialize_message(String(data="A")))]
+    ts = typestore()
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        for topic, msgtype, kind, t, data in entries:
+            text, _ = ts.generate_msgdef(msgtype, ros_version=2)
+            conn = w.add_connection(topic, msgtype, msgdef=text, rihs01=ts.hash_rihs01(msgtype),
+                                    offered_qos_profiles=[OFFERED_QOS[kind]])
+            w.write(conn, t, data)
+        w.set_custom_data("scenario", "paper")
+    return entries
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_bags_written_before_jazzys_format_are_still_read(tmp_path, storage):
+    path = tmp_path / "old"
+    entries = old_writer_bag(path, storage)
+    _, meta = bag_metadata(path)
+    assert meta["ros_distro"] == "rosbags"
+    assert meta["relative_file_paths"] == [f"old.{'mcap' if storage == 'mcap' else 'db3'}"]
+    back = list(read_messages(path))
+    assert [(t, m, s, d) for t, m, s, d in back] == [(t, m, s, d) for t, m, _, s, d in entries]
+    info = bag_info(path)
+    assert info["ros_distro"] == "rosbags" and info["custom_data"] == {"scenario": "paper"}
+    assert info["topics"]["/pioneer/odom"] == {"type": "nav_msgs/msg/Odometry", "count": 1, "qos": ["best_effort"]}
+    with BagReader(path) as reader:
+        assert "MSG: std_msgs/Header" in reader.definition("/pioneer/odom")
+    assert deserialize("std_msgs/msg/String", back[1][3]) == String(data="A")
+
+
+
 # -- (c) bad bags ----------------------------------------------------------------------------
 def assert_one_line(exc_info, *words):
     text = str(exc_info.value)
@@ -219,7 +620,7 @@ def test_missing_storage_file_is_a_bag_error(tmp_path):
     storage_file(path).unlink()
     with pytest.raises(BagError) as exc:
         bag_info(path)
-    assert_one_line(exc, "lacks its storage file big_mcap.mcap")
+    assert_one_line(exc, "lacks its storage file big_mcap_0.mcap")
 
 
 META = ("rosbag2_bagfile_information:\n  version: {version}\n  storage_identifier: {storage}\n"
@@ -232,9 +633,9 @@ META = ("rosbag2_bagfile_information:\n  version: {version}\n  storage_identifie
     ("", ("metadata.yaml has no 'rosbag2_bagfile_information'",)),
     ("rosbag2_bagfile_information: {version: 9}\n", ("metadata.yaml lacks 'storage_identifier'",)),
     (META.format(version=9, storage="mcap", file="x.mcap", topics="[]"), ("lacks its storage file x.mcap",)),
-    (META.format(version=9, storage="zip", file="big_mcap.mcap", topics="[]"), ("uses storage 'zip'",)),
-    (META.format(version=12, storage="mcap", file="big_mcap.mcap", topics="[]"), ("metadata version 12",)),
-    (META.format(version=9, storage="mcap", file="big_mcap.mcap", topics="[{a: 1}]"),
+    (META.format(version=9, storage="zip", file="big_mcap_0.mcap", topics="[]"), ("uses storage 'zip'",)),
+    (META.format(version=12, storage="mcap", file="big_mcap_0.mcap", topics="[]"), ("metadata version 12",)),
+    (META.format(version=9, storage="mcap", file="big_mcap_0.mcap", topics="[{a: 1}]"),
      ("garbled metadata.yaml", "topic_metadata")),
 ])
 def test_garbled_metadata_is_a_bag_error(tmp_path, text, words):

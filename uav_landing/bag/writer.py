@@ -1,31 +1,68 @@
-"""Write rosbag2 directories (Jazzy, metadata version 9) from already-serialized CDR messages.
+"""Write rosbag2 directories as ROS 2 Jazzy's rosbag2 writes them, from already-serialized CDR messages.
 
 ROS-free: it takes the bytes rclpy already serialized (a raw subscription hands them over), so
 recording never deserializes or re-serializes a message and the bag holds exactly what went over
-the wire. rosbags does the file formats; this module adds what ``ros2 bag info/play`` on a full
-Jazzy install needs from us: each topic's message definition (ros2msg text) and type hash from
-rosbags' Jazzy typestore, and the QoS its publisher offered, so the player can offer it again.
+the wire. The bag is the one ``ros2 bag record`` would make, so that ``ros2 bag info/play`` on a
+Jazzy install take it as their own:
+
+- metadata.yaml: version 9, ``ros_distro: jazzy``, per topic the QoS profiles its publisher
+  offered (YAML lists with named enums) and the type's RIHS01 hash (PyYAML writes it; rosbag2
+  reads it with yaml-cpp, which takes any YAML with these keys and values);
+- mcap (foxglove's ``mcap`` writer with rosbag2_storage_mcap's default: uncompressed chunks):
+  header profile ``ros2``, per type a ``ros2msg`` schema holding the installed .msg text with the
+  types it uses appended, per topic a channel whose metadata holds ``offered_qos_profiles`` and
+  ``topic_type_hash``, and the bag's metadata in a ``rosbag2`` metadata record;
+- sqlite3 (rosbag2_storage_sqlite3, database schema 4): the ``schema``, ``metadata``, ``topics``,
+  ``message_definitions`` and ``messages`` tables.
+
+Definitions and hashes come from the interface packages' installed files (:mod:`.typehash`).
+A type whose .msg files are missing gets its definition from rosbags' Jazzy typestore; one whose
+type description (.json) is missing gets an empty hash, which is what rosbag2 records when it
+cannot learn one.
 """
 
 from __future__ import annotations
 
+import re
 import shutil
+import sqlite3
+import struct
 from pathlib import Path
 from types import TracebackType
-from typing import Literal
+from typing import Any, Literal
 
+import yaml
+from mcap.writer import LIBRARY_IDENTIFIER as MCAP_PYTHON
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
+from uav_landing import __version__
+from uav_landing.bag import typehash
 from uav_landing.bag.topics import RELIABLE, SENSOR
+from uav_landing.bag.typehash import TypeDefinition
 
 METADATA_VERSION: Literal[9] = 9
 """Jazzy's rosbag2 metadata version (QoS profiles as YAML lists with named enums)."""
 
-STORAGES: dict[str, StoragePlugin] = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-"""Storage identifiers as ``ros2 bag`` names them (mcap is Jazzy's default)."""
+ROS_DISTRO = "jazzy"
+"""What rosbag2 stores as ros_distro: the ROS_DISTRO of the install that recorded."""
+
+STORAGES: dict[str, str] = {"mcap": ".mcap", "sqlite3": ".db3"}
+"""Storage identifiers as ``ros2 bag`` names them (mcap is Jazzy's default), with their file suffix."""
+
+MCAP_PROFILE = "ros2"
+MCAP_LIBRARY = f"uav_landing {__version__} ({MCAP_PYTHON})"
+"""The mcap header's library field: who wrote the file (rosbag2 neither reads nor checks it)."""
+
+MCAP_CHUNK_SIZE = 768 * 1024
+"""libmcap's default chunk size (uncompressed bytes), which rosbag2 keeps."""
+
+SQLITE_SCHEMA_VERSION = 4
+
+_MAX_TIME = 2**63 - 1  # rosbag2's starting_time before the first message (nanoseconds::max)
 
 
 class BagError(Exception):
@@ -61,19 +98,23 @@ def typestore() -> Typestore:
     return _typestore
 
 
-def message_definition(msgtype: str) -> tuple[str, str]:
-    """(ros2msg definition text with its dependencies, RIHS01 type hash) of ``msgtype``.
+def message_definition(msgtype: str) -> TypeDefinition:
+    """(definition text, RIHS01 type hash, encoding) that a bag stores for ``msgtype`` ("pkg/msg/Name").
 
-    The text is what ``ros2 bag record`` stores (the .msg, then each used type after a line of
-    '=' and ``MSG: pkg/Name``); the hash equals the one rclpy's publishers announce.
+    The text is what ``ros2 bag record`` stores: the installed .msg, then each type it uses after
+    a line of '=' and ``MSG: pkg/Name``. The hash is the one in the package's type description
+    (the one rclpy's publishers announce), '' when that is not installed. A type installed
+    nowhere but known to rosbags' Jazzy typestore gets the typestore's text; any other raises.
     """
-    ts = typestore()
     _check_msgtype(msgtype)
+    found = typehash.installed_definition(msgtype)
+    if found is not None:
+        return found
     try:
-        text, _md5 = ts.generate_msgdef(msgtype, ros_version=2)
-        return text, ts.hash_rihs01(msgtype)
+        text, _md5 = typestore().generate_msgdef(msgtype, ros_version=2)
     except Exception as exc:  # TypesysError, KeyError: the typestore does not know the type
         raise BagError(f"unknown message type '{msgtype}': not a standard ROS 2 Jazzy message ({exc})") from None
+    return TypeDefinition(text, typehash.type_hash(msgtype), "ros2msg")
 
 
 def _check_msgtype(msgtype: str) -> None:
@@ -82,13 +123,178 @@ def _check_msgtype(msgtype: str) -> None:
         raise BagError(f"message type '{msgtype}' is not of the form 'pkg/msg/Name'")
 
 
+# -- YAML ------------------------------------------------------------------------------------
+# rosbag2 writes metadata.yaml, the mcap metadata record, the sqlite metadata table and every QoS
+# string with yaml-cpp, and reads them back with yaml-cpp, as strings it converts: any valid YAML
+# with the same keys and values does for it. PyYAML writes them, in block style, one line per
+# scalar. Its dumper quotes a string that YAML 1.1 would read as something else; ours quotes, as
+# well, those that only YAML 1.2 readers (ruamel, which rosbags reads metadata.yaml with) would
+# take for numbers, and writes a multi-line string double-quoted on one line (plain PyYAML folds
+# it into a single-quoted block), so that every reader gets every string back as that string.
+
+
+class _Dumper(yaml.SafeDumper):
+    pass
+
+
+_LINE_BREAKS = frozenset("\n\r\x85\u2028\u2029")
+
+
+def _represent_str(dumper: yaml.SafeDumper, value: str) -> yaml.ScalarNode:
+    style = '"' if not _LINE_BREAKS.isdisjoint(value) else None
+    return dumper.represent_scalar("tag:yaml.org,2002:str", value, style=style)
+
+
+_Dumper.add_representer(str, _represent_str)
+# YAML 1.2 core-schema numbers that YAML 1.1 reads as strings (1e3, 1.0e3, 0o17).
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:float",
+                              re.compile(r"[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$"),
+                              list("-+.0123456789"))
+_Dumper.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(r"0o[0-7]+$"), ["0"])
+
+
+def dump_yaml(node: Any) -> str:
+    """``node`` (dicts, lists, str, int, bool, None) as YAML, keys in their order."""
+    return yaml.dump(node, Dumper=_Dumper, sort_keys=False, default_flow_style=False, allow_unicode=True,
+                     width=float("inf"))
+
+
+def qos_profiles(profiles: list[Qos]) -> list[dict[str, Any]]:
+    """QoS profiles in metadata version 9's form (rosbag2_storage's YAML encoding of rclcpp::QoS)."""
+    def time(t: QosTime) -> dict[str, int]:
+        return {"sec": t.sec, "nsec": t.nsec}
+
+    return [{"history": q.history.name.lower(), "depth": q.depth, "reliability": q.reliability.name.lower(),
+             "durability": q.durability.name.lower(), "deadline": time(q.deadline), "lifespan": time(q.lifespan),
+             "liveliness": q.liveliness.name.lower(), "liveliness_lease_duration": time(q.liveliness_lease_duration),
+             "avoid_ros_namespace_conventions": q.avoid_ros_namespace_conventions} for q in profiles]
+
+
+# -- mcap, with rosbag2_storage_mcap's default options -----------------------------------------
+class _McapFile:
+    """One .mcap file, written by foxglove's mcap writer as rosbag2_storage_mcap has libmcap write it.
+
+    Uncompressed chunks of libmcap's default size, every index and the summary (schemas and
+    channels repeated, statistics, summary offsets). Unlike rosbag2's (libmcap with noChunkCRC)
+    each chunk carries its CRC, which readers check when asked to. The writer keeps one chunk in
+    memory and writes it out when it fills: a long recording goes to disk as it is made.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._file = path.open("xb")
+        try:
+            self._writer = McapWriter(self._file, chunk_size=MCAP_CHUNK_SIZE, compression=CompressionType.NONE)
+            self._writer.start(profile=MCAP_PROFILE, library=MCAP_LIBRARY)
+        except BaseException:
+            self._file.close()
+            raise
+        self._schema_ids: dict[str, int] = {}
+
+    def add_topic(self, topic: str, msgtype: str, definition: TypeDefinition, qos: str, type_hash: str) -> int:
+        schema_id = self._schema_ids.get(msgtype)
+        if schema_id is None:
+            schema_id = self._writer.register_schema(msgtype, definition.encoding, definition.text.encode())
+            self._schema_ids[msgtype] = schema_id
+        return self._writer.register_channel(topic, "cdr", schema_id,
+                                             {"offered_qos_profiles": qos, "topic_type_hash": type_hash})
+
+    def write(self, channel_id: int, t_ns: int, data: bytes) -> None:
+        # rosbag2 puts the send time in publish_time; a raw subscription gives us the receive time only.
+        self._writer.add_message(channel_id, log_time=t_ns, data=data, publish_time=t_ns)
+
+    def add_metadata(self, serialized: str) -> None:
+        """A ``rosbag2`` metadata record (rosbag2 writes one when it opens the file, one when it closes it)."""
+        self._writer.add_metadata("rosbag2", {"serialized_metadata": serialized})
+
+    def close(self, serialized: str) -> None:
+        self.add_metadata(serialized)
+        self._writer.finish()
+        self._file.close()
+
+    def abort(self) -> None:
+        self._file.close()
+
+
+# -- sqlite3, as rosbag2_storage_sqlite3 writes it -------------------------------------------
+_SQLITE_TABLES = (
+    "CREATE TABLE schema(schema_version INTEGER PRIMARY KEY,ros_distro TEXT NOT NULL);",
+    "CREATE TABLE metadata(id INTEGER PRIMARY KEY,metadata_version INTEGER NOT NULL,metadata TEXT NOT NULL);",
+    "CREATE TABLE topics(id INTEGER PRIMARY KEY,name TEXT NOT NULL,type TEXT NOT NULL,"
+    "serialization_format TEXT NOT NULL,offered_qos_profiles TEXT NOT NULL,type_description_hash TEXT NOT NULL);",
+    "CREATE TABLE message_definitions(id INTEGER PRIMARY KEY,topic_type TEXT NOT NULL,encoding TEXT NOT NULL,"
+    "encoded_message_definition TEXT NOT NULL,type_description_hash TEXT NOT NULL);",
+    "CREATE TABLE messages(id INTEGER PRIMARY KEY,topic_id INTEGER NOT NULL,timestamp INTEGER NOT NULL, "
+    "data BLOB NOT NULL);",
+    "CREATE INDEX timestamp_idx ON messages (timestamp ASC);",
+)
+
+
+class _SqliteFile:
+    """One .db3 file with rosbag2's tables, written in one transaction that :meth:`close` commits."""
+
+    def __init__(self, path: Path) -> None:
+        if path.exists():
+            raise FileExistsError(f"{path} exists")
+        self._db = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+        try:
+            # rosbag2's pragmas for writing (its default, write-optimised preset).
+            self._db.execute("PRAGMA journal_mode=MEMORY;")
+            self._db.execute("PRAGMA synchronous=OFF;")
+            for statement in _SQLITE_TABLES:
+                self._db.execute(statement)
+            self._db.execute("INSERT INTO schema (schema_version, ros_distro) VALUES (?, ?)",
+                             (SQLITE_SCHEMA_VERSION, ROS_DISTRO))
+            self._db.execute("BEGIN")
+        except BaseException:
+            self._db.close()
+            raise
+        self._cursor = self._db.cursor()
+        self._types: set[str] = set()
+
+    def add_topic(self, topic: str, msgtype: str, definition: TypeDefinition, qos: str, type_hash: str) -> int:
+        cur = self._cursor
+        cur.execute("INSERT INTO topics (name, type, serialization_format, offered_qos_profiles, "
+                    "type_description_hash) VALUES (?, ?, ?, ?, ?)", (topic, msgtype, "cdr", qos, type_hash))
+        topic_id = cur.lastrowid
+        if msgtype not in self._types:
+            cur.execute("INSERT INTO message_definitions (topic_type, encoding, encoded_message_definition, "
+                        "type_description_hash) VALUES (?, ?, ?, ?)",
+                        (msgtype, definition.encoding, definition.text, type_hash))
+            self._types.add(msgtype)
+        assert topic_id is not None
+        return topic_id
+
+    def write(self, topic_id: int, t_ns: int, data: bytes) -> None:
+        self._cursor.execute("INSERT INTO messages (topic_id, timestamp, data) VALUES (?, ?, ?)",
+                             (topic_id, t_ns, data))
+
+    def add_metadata(self, serialized: str) -> None:
+        self._cursor.execute("INSERT INTO metadata (metadata_version, metadata) VALUES (?, ?)",
+                             (METADATA_VERSION, serialized))
+
+    def close(self, serialized: str) -> None:
+        self.add_metadata(serialized)
+        self._db.execute("COMMIT")
+        self._db.close()
+
+    def abort(self) -> None:
+        try:
+            if self._db.in_transaction:
+                self._db.execute("ROLLBACK")
+        finally:
+            self._db.close()
+
+
+_STORAGE_CLASSES = {"mcap": _McapFile, "sqlite3": _SqliteFile}
+
+
 class BagWriter:
     """A rosbag2 directory being written; a context manager that closes it (metadata.yaml) on exit.
 
     ``BagWriter(path, storage="mcap")`` creates ``path`` at once (it must not exist) and opens
-    the storage file; :meth:`close` (or leaving the ``with`` block, even on an exception, since
-    what was recorded is still good) writes the index and metadata.yaml, without which no reader
-    can open the bag.
+    the storage file ``<name>_0.mcap`` or ``<name>_0.db3`` (rosbag2's naming); :meth:`close` (or
+    leaving the ``with`` block, even on an exception, since what was recorded is still good)
+    writes the index and metadata.yaml, without which no reader can open the bag.
     """
 
     def __init__(self, path: str | Path, storage: str = "mcap") -> None:
@@ -98,24 +304,33 @@ class BagWriter:
         self.storage = storage
         if self.path.exists():
             raise BagError(f"{self.path} exists already: a bag is never written over")
-        self._writer = Writer(self.path, version=METADATA_VERSION, storage_plugin=STORAGES[storage])
-        self._connections: dict[str, object] = {}
+        self.file_name = f"{self.path.name}_0{STORAGES[storage]}"
+        """The storage file's name inside the bag directory."""
+        self._topics: dict[str, tuple[int, str, TypeDefinition, str]] = {}  # topic -> (id, type, definition, qos)
+        self._custom: dict[str, str] = {}
+        self._start, self._end = _MAX_TIME, 0
         self.counts: dict[str, int] = {}
         """Messages written per topic."""
         self.bytes_written = 0
         """Payload bytes written (the files on disk add the index and headers)."""
         self.closed = False
         try:
-            self._writer.open()
+            self.path.mkdir(parents=True)
+        except FileExistsError:
+            # Another process made the directory since our check: not ours to remove.
+            self.closed = True
+            raise BagError(f"cannot create bag {self.path}: it exists already") from None
+        except OSError as exc:
+            self.closed = True
+            raise BagError(f"cannot create bag {self.path}: {exc}") from None
+        try:
+            self._storage: Any = _STORAGE_CLASSES[storage](self.path / self.file_name)
+            self._storage.add_metadata(dump_yaml(self._metadata()))
         except BaseException as exc:
-            # The caller never gets this writer to close (a failure, or Ctrl-C while the directory
-            # is made): leave no half-made bag behind; nothing was recorded into it. rosbags'
-            # WriterError here means another process made the directory since our check: not ours.
-            if isinstance(exc, WriterError) and self._writer.storage is None:
-                self.closed = True
-            else:
-                self.discard()
-            if isinstance(exc, (WriterError, OSError)):
+            # The caller never gets this writer to close (a failure, or Ctrl-C while the file is
+            # made): leave no half-made bag behind; nothing was recorded into it.
+            self.discard()
+            if isinstance(exc, (OSError, sqlite3.Error)):
                 raise BagError(f"cannot create bag {self.path}: {exc}") from None
             raise
 
@@ -123,17 +338,17 @@ class BagWriter:
     def add_topic(self, topic: str, msgtype: str, qos: str = RELIABLE) -> None:
         """Register ``topic`` of type ``msgtype`` ("pkg/msg/Name") with the QoS its publisher offers."""
         self._check_open()
-        if topic in self._connections:
+        if topic in self._topics:
             raise BagError(f"topic {topic} was added twice")
         if qos not in OFFERED_QOS:
             raise BagError(f"qos '{qos}' for {topic} is not one of {', '.join(OFFERED_QOS)}")
-        text, rihs01 = message_definition(msgtype)
+        definition = message_definition(msgtype)
         try:
-            conn = self._writer.add_connection(topic, msgtype, msgdef=text, rihs01=rihs01,
-                                               offered_qos_profiles=[OFFERED_QOS[qos]])
-        except (WriterError, OSError) as exc:
+            topic_id = self._storage.add_topic(topic, msgtype, definition, dump_yaml(qos_profiles([OFFERED_QOS[qos]])),
+                                               definition.type_hash)
+        except (OSError, sqlite3.Error) as exc:
             raise BagError(f"cannot add topic {topic} to {self.path}: {exc}") from None
-        self._connections[topic] = conn
+        self._topics[topic] = (topic_id, msgtype, definition, qos)
         self.counts[topic] = 0
 
     def set_custom_data(self, key: str, value: str) -> None:
@@ -141,38 +356,80 @@ class BagWriter:
         self._check_open()
         if not isinstance(key, str) or not isinstance(value, str):
             raise BagError(f"custom_data must map strings to strings, got {key!r}: {type(value).__name__}")
-        self._writer.set_custom_data(key, value)
+        self._custom[key] = value
 
     @property
     def topics(self) -> list[str]:
-        return list(self._connections)
+        return list(self._topics)
 
     # -- the hot path ------------------------------------------------------------------------
     def write(self, topic: str, t_ns: int, data: bytes) -> None:
         """Append one message: ``data`` is its CDR serialization (rclpy's bytes), ``t_ns`` the receive time."""
-        conn = self._connections.get(topic)
-        if conn is None:
+        entry = self._topics.get(topic)
+        if entry is None or self.closed:
             self._check_open()
             raise BagError(f"topic {topic} was not added to {self.path}")
+        if not isinstance(data, bytes):
+            try:
+                data = memoryview(data).tobytes()
+            except TypeError:
+                raise BagError(f"cannot write {topic} to {self.path}: data is a {type(data).__name__}, "
+                               "not bytes") from None
+        if not 0 <= t_ns <= _MAX_TIME:
+            raise BagError(f"cannot write {topic} to {self.path}: time {t_ns} ns is outside 0 .. 2^63-1")
         try:
-            self._writer.write(conn, t_ns, data)
-        except (WriterError, OSError, TypeError, ValueError) as exc:
-            self._check_open()
+            self._storage.write(entry[0], t_ns, data)
+        except (OSError, sqlite3.Error, struct.error, TypeError, ValueError, OverflowError) as exc:
             raise BagError(f"cannot write {topic} to {self.path}: {exc}") from None
         self.counts[topic] += 1
         self.bytes_written += len(data)
+        if t_ns < self._start:
+            self._start = t_ns
+        if t_ns > self._end:
+            self._end = t_ns
 
     # -- the end -----------------------------------------------------------------------------
+    def _metadata(self) -> dict[str, Any]:
+        """rosbag2's BagMetadata, its keys in the order rosbag2_storage emits them."""
+        count = sum(self.counts.values())
+        start = self._start if count else _MAX_TIME
+        duration = self._end - self._start if count else 0
+        return {
+            "version": METADATA_VERSION,
+            "storage_identifier": self.storage,
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": topic, "type": msgtype, "serialization_format": "cdr",
+                                    "offered_qos_profiles": qos_profiles([OFFERED_QOS[qos]]),
+                                    "type_description_hash": definition.type_hash},
+                 "message_count": self.counts[topic]}
+                for topic, (_, msgtype, definition, qos) in self._topics.items()],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self.file_name],
+            "files": [{"path": self.file_name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": count}],
+            "custom_data": dict(self._custom) or None,
+            "ros_distro": ROS_DISTRO,
+        }
+
     def close(self) -> None:
         """Finish the storage file and write metadata.yaml; a second call does nothing."""
         if self.closed:
             return
         self.closed = True
+        metadata = self._metadata()
         try:
-            self._writer.close()
+            self._storage.close(dump_yaml(metadata))
+            # Only once the storage file is complete: a bag with metadata.yaml is a finished one.
+            tmp = self.path / "metadata.yaml.tmp"
+            tmp.write_text(dump_yaml({"rosbag2_bagfile_information": metadata}), encoding="utf-8")
+            tmp.replace(self.path / "metadata.yaml")
         except Exception as exc:  # disk full, storage gone: say so, and leave no half-open file
             try:
-                self._writer.abort()
+                self._storage.abort()
             except Exception:
                 pass
             raise BagError(f"cannot finish bag {self.path}: {exc}") from None
@@ -181,10 +438,12 @@ class BagWriter:
         """Abandon the bag and remove its directory (which this writer created): for a failed set-up."""
         if not self.closed:
             self.closed = True
-            try:
-                self._writer.abort()
-            except Exception:
-                pass
+            storage = getattr(self, "_storage", None)
+            if storage is not None:
+                try:
+                    storage.abort()
+                except Exception:
+                    pass
         shutil.rmtree(self.path, ignore_errors=True)
 
     def _check_open(self) -> None:
@@ -196,7 +455,7 @@ class BagWriter:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> Literal[False]:
-        # Closed cleanly on an exception too (unlike rosbags' own writer, which aborts): the
-        # messages already written are valid, and a flight's recording is worth keeping.
+        # Closed cleanly on an exception too: the messages already written are valid, and a
+        # flight's recording is worth keeping.
         self.close()
         return False
