@@ -1,13 +1,22 @@
 """Schema-declared ROS parameters: descriptors say unit and range; bad changes are refused with the schema's reason."""
 
 
+import os
+import signal
+import threading
+import time
+from types import SimpleNamespace
+
 import pytest
 import rclpy
 from rcl_interfaces.msg import ParameterType
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 
-from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, ThrottledWarner, declare_from_schema,
+from uav_landing.nodes.common import (COMMAND_QOS, SENSOR_QOS, ClockWait, ThrottledWarner, declare_from_schema,
                                       read_params, spin_node)
 from uav_landing.params import HorizonParams, MarkerParams, ParameterError, read_ros_yaml
 from rclpy.qos import ReliabilityPolicy
@@ -155,3 +164,60 @@ def test_spin_node_reports_refused_parameters(capsys):
     assert spin_node(factory, args=[]) == 1
     assert "parameter 'x': missing" in capsys.readouterr().err
     assert not rclpy.ok()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_spin_node_stops_on_a_signal_after_the_running_callback(sig):
+    """The signal is a request: the callback that runs when it comes finishes (its publish after
+    the signal included), then the node is destroyed and rclpy shut down; the handlers are put back."""
+    before = signal.getsignal(sig)
+    seen = []
+
+    def factory():
+        n = Node("signal_probe")
+        pub = n.create_publisher(Clock, "signal_probe/out", 10)
+
+        def busy():
+            if not seen:
+                seen.append(threading.current_thread().name)
+                os.kill(os.getpid(), sig)
+                time.sleep(0.2)  # still in the callback when the main thread has the signal
+                pub.publish(Clock())
+                seen.append("published")
+
+        n.create_timer(0.01, busy)
+        return n
+
+    t0 = time.monotonic()
+    assert spin_node(factory, args=[]) == 0
+    assert time.monotonic() - t0 < 5.0
+    assert seen == ["node", "published"]  # in the node's thread, not the main one
+    assert not rclpy.ok()
+    assert signal.getsignal(sig) is before
+
+
+def test_clock_wait_is_quiet_until_the_sim_clock_runs(context):
+    node = Node("clock_wait_probe", context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    probe = Node("clock_wait_source", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    told = []
+    # the node's clock, a logger that keeps what it is told
+    wait = ClockWait(SimpleNamespace(get_clock=node.get_clock, get_logger=lambda: SimpleNamespace(info=told.append)))
+    wall_node = Node("clock_wait_wall", context=context)
+    on_wall = ClockWait(wall_node)
+    try:
+        assert wait.waiting() and wait.waiting() and len(told) == 1 and "waiting for /clock" in told[0]
+        assert not on_wall.waiting()  # use_sim_time false: the wall clock always runs
+        pub = probe.create_publisher(Clock, "/clock", 10)
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and node.get_clock().now().nanoseconds == 0:
+            pub.publish(Clock(clock=Time(seconds=3).to_msg()))
+            executor.spin_once(timeout_sec=0.02)
+        assert node.get_clock().now().nanoseconds > 0
+        assert not wait.waiting() and len(told) == 1
+    finally:
+        executor.shutdown()
+        for n in (node, probe, wall_node):
+            n.destroy_node()

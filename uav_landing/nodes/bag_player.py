@@ -8,30 +8,40 @@ deserialized), each at its recorded time relative to the first one played, divid
 on wall time. With ``publish_clock`` the player is the graph's time source: it republishes the
 bag's own /clock when it has one (the recorded sim time, exactly), otherwise it publishes /clock
 from the recorded receive times at ``clock_rate_hz``; nodes then run with ``use_sim_time:=true``.
-Each topic is offered the QoS its publisher offered when recorded. A bag that cannot be read
-(missing, garbled, truncated, a topic asked for that it lacks) is logged in one line, exit code 1.
+Each topic is offered the QoS its publisher offered when recorded. A recorded name is published
+relative to the player's namespace, /clock and /diagnostics as they are (one clock and one
+diagnostics aggregator per system): in the default namespace that is the recorded name, and with
+``-r __ns:=/drone1`` a bag of the default namespace feeds /drone1's graph. ``topics`` selects by
+the recorded names. A bag that cannot be read (missing, garbled, truncated, a topic asked for that
+it lacks) is logged in one line, exit code 1. SIGINT and SIGTERM stop it at once
+(:func:`uav_landing.nodes.common.spin_node`), without waiting for the readers' acknowledgements.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Callable
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
 from uav_landing.bag import BagError, BagReader, message_class
-from uav_landing.nodes.common import (create_publisher, SENSOR_QOS, float_range)
+from uav_landing.nodes.common import create_publisher, float_range, SENSOR_QOS, spin_node
 
 NAME = "bag_player"
 CLOCK = "/clock"
+SYSTEM_TOPICS = (CLOCK, "/diagnostics")
+
+
+def published_name(recorded: str) -> str:
+    """The name a recorded topic is published under: relative to the player's namespace, but the system's own."""
+    return recorded if recorded in SYSTEM_TOPICS else recorded.lstrip("/")
 
 
 def offered_qos(profiles: list[Any]) -> QoSProfile:
@@ -120,7 +130,8 @@ class BagPlayer(Node):
         for conn in bag.connections:
             if conn.topic in requested and conn.topic not in self.publishers_:
                 qos = offered_qos(list(getattr(conn.ext, "offered_qos_profiles", [])))
-                self.publishers_[conn.topic] = create_publisher(self, message_class(conn.msgtype), conn.topic, qos)
+                self.publishers_[conn.topic] = create_publisher(self, message_class(conn.msgtype),
+                                                                published_name(conn.topic), qos)
         # Best effort, as rclpy's TimeSource reads it and as the recorder recorded sim_plant's.
         self.clock_pub = (create_publisher(self, Clock, CLOCK, SENSOR_QOS)
                           if self.synthesise_clock else self.publishers_.get(CLOCK))
@@ -182,17 +193,23 @@ class BagPlayer(Node):
                 self.published[topic] += 1
                 self._pending = next(self._messages, None)
 
-    def run(self, executor: Any) -> None:
-        """Wait ``delay_s``, then play to the end (forever with ``loop``), spinning ``executor`` in between."""
+    def run(self, executor: Any, stopping: Callable[[], bool] = lambda: False) -> bool:
+        """Wait ``delay_s``, then play to the end (forever with ``loop``), spinning ``executor`` in between.
+
+        True when played to the end (the last messages flushed); False when ``stopping()`` turned
+        True first (checked whenever the executor wakes), or the context shut down.
+        """
         end = time.monotonic() + self.delay_s
-        while rclpy.ok(context=self.context) and (left := end - time.monotonic()) > 0:
+        while not stopping() and rclpy.ok(context=self.context) and (left := end - time.monotonic()) > 0:
             executor.spin_once(timeout_sec=left)
-        while rclpy.ok(context=self.context):
+        while not stopping() and rclpy.ok(context=self.context):
             wait = self.poll()
             if wait is None:
-                break
+                self.flush()
+                return True
             executor.spin_once(timeout_sec=min(wait, 0.1))
-        self.flush()
+        # Stopped: no flush, whose wait for the readers' acknowledgements would hold the stop up.
+        return False
 
     def flush(self, timeout_s: float = 1.0) -> None:
         """Give reliable readers up to ``timeout_s`` to acknowledge the last messages before exit."""
@@ -211,26 +228,21 @@ def _clock_msg(t_ns: int) -> Clock:
     return msg
 
 
-def main(args: list[str] | None = None) -> int:
-    """Exit code 0 when played to the end (or interrupted), 1 with a one-line reason for a bad bag."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        executor = SingleThreadedExecutor()  # first: a Ctrl-C inside Executor() leaves a half-built one
-        node = BagPlayer()
-        executor.add_node(node)
-        node.run(executor)
+def _play(node: BagPlayer, executor: Any, stopping: Callable[[], bool]) -> None:
+    if node.run(executor, stopping):
         n = sum(node.published.values())
         node.get_logger().info(f"played {n} messages" + (f", {node.loops} loops" if node.loops else ""))
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (BagError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        # A bad bag or a parameter rclpy refused (`rate:=2` is an integer): one line, no traceback.
-        rclpy.logging.get_logger(NAME).error(" ".join(str(exc).split()))
-        code = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+
+
+def _log_error(exc: BaseException) -> None:
+    rclpy.logging.get_logger(NAME).error(" ".join(str(exc).split()))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Exit code 0 when played to the end (or stopped by SIGINT / SIGTERM), 1 with a one-line reason for a bad bag.
+
+    A bad bag is a BagError, or a parameter rclpy refused (`rate:=2` is an integer).
+    """
+    return spin_node(BagPlayer, args, run=_play,
+                     errors=(BagError, InvalidParameterTypeException, InvalidParameterValueException),
+                     report=_log_error)

@@ -3,23 +3,32 @@
 Parameters come from the typed schema (:mod:`uav_landing.params`): each leaf becomes a ROS
 parameter whose descriptor carries its unit, range and description, and every proposed change is
 validated by the same ``build()`` that checks the YAML files, so a value is judged in one place.
+
+Topic names are relative (``ardrone/imu``, ``uav_landing/command``): in the default namespace they
+resolve to ``/ardrone/imu`` and so on, and ``-r __ns:=/drone1`` moves the whole graph. ``/clock``
+and ``/diagnostics`` stay absolute: one clock and one diagnostics aggregator per system.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import select
+import signal
 import sys
+import threading
 import time
 from typing import Any, Callable, Collection, Iterator, Mapping, get_args, get_origin, get_type_hints
 
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+from rclpy.exceptions import (InvalidHandle, InvalidParameterTypeException, InvalidParameterValueException,
                                ParameterUninitializedException)
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -231,26 +240,211 @@ def create_publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> 
                                  event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
 
-def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """The Jazzy ``main()``: init, spin until Ctrl-C or shutdown, destroy, try_shutdown.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOP_GRACE_S = 1.0
+"""Wall time a stop gives the node's thread to finish its callback and destroy the node. A
+supervisor (ros2 launch, uav-landing-stack) gives a node 2 s or so before it escalates; what is
+left goes to rclpy's shutdown and the interpreter's exit."""
 
-    Returns the process exit code: 1 with the message (no traceback) when the parameters are refused.
+
+class _StopSignals:
+    """SIGINT and SIGTERM turned into a stop request while the block runs: a flag and a byte in a pipe.
+
+    The handler takes no lock: it runs between two bytecodes of the main thread, which may hold
+    any lock then (an Event's included). The main thread sleeps in :meth:`wait` on the pipe, which
+    the node's thread also pokes when it ends. The previous handlers are back after the block.
     """
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = node_factory()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ParameterError as exc:
-        print(exc, file=sys.stderr)
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._w, False)
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> "_StopSignals":
+        for s in STOP_SIGNALS:
+            self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *_exc: Any) -> None:
+        for s, old in self._old.items():
+            # None: a handler installed outside Python (rclpy's, by an earlier rclpy.init in this
+            # process) that cannot be put back from here; the interpreter's default then.
+            signal.signal(s, old if old is not None else
+                          (signal.default_int_handler if s == signal.SIGINT else signal.SIG_DFL))
+        os.close(self._r)
+        os.close(self._w)
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.received is None:
+            self.received = signum
+        self.poke()
+
+    def poke(self) -> None:
+        """Wake :meth:`wait` (any thread, or the handler)."""
+        try:
+            os.write(self._w, b"\0")
+        except OSError:
+            pass  # the pipe is full: a wake-up is pending anyway
+
+    def wait(self, timeout: float | None = None) -> None:
+        """Sleep until poked or ``timeout`` [s]; a signal's handler pokes, so it ends the sleep."""
+        if select.select([self._r], [], [], timeout)[0]:
+            os.read(self._r, 4096)
+
+
+class _NodeThread(threading.Thread):
+    """Builds the node and spins it (or hands both to ``run``) until :meth:`request_stop`, then destroys it.
+
+    A daemon: a callback that does not come back (a solve, a C call that cannot be interrupted)
+    must not keep the process alive once the main thread gives up on it.
+    """
+
+    def __init__(self, node_factory: Callable[[], Node],
+                 run: Callable[[Node, SingleThreadedExecutor, Callable[[], bool]], None] | None,
+                 on_done: Callable[[], None]) -> None:
+        super().__init__(name="node", daemon=True)
+        self._factory, self._loop, self._on_done = node_factory, run, on_done
+        self.node: Node | None = None
+        self.error: BaseException | None = None
+        self.done = False
+        self._stop_asked = False
+        self._wake: Any = None  # a guard condition of the node: its trigger ends a spin_once
+
+    def stopping(self) -> bool:
+        return self._stop_asked
+
+    def request_stop(self) -> None:
+        """Ask the thread to end after the callback it runs (any thread)."""
+        self._stop_asked = True
+        wake = self._wake
+        if wake is not None:
+            try:
+                wake.trigger()
+            except InvalidHandle:
+                pass  # the node is being destroyed already
+
+    def run(self) -> None:
+        try:
+            self.node = node = self._factory()
+            executor = SingleThreadedExecutor(context=node.context)
+            executor.add_node(node)
+            # A callback of its own, so that spin_once returns once it is triggered: the executor's
+            # own wake() only rebuilds its wait set and waits on.
+            self._wake = node.create_guard_condition(lambda: None)
+            try:
+                if self._loop is not None:
+                    self._loop(node, executor, self.stopping)
+                else:
+                    while not self._stop_asked and node.context.ok():
+                        executor.spin_once()
+            finally:
+                executor.shutdown(timeout_sec=0.0)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread, which raises or reports it
+            self.error = exc
+        finally:
+            try:
+                if self.node is not None:
+                    self.node.destroy_node()
+            except BaseException as exc:  # noqa: BLE001 - as above
+                self.error = self.error or exc
+            finally:
+                self.done = True
+                self._on_done()
+
+
+def _print_error(exc: BaseException) -> None:
+    print(exc, file=sys.stderr)
+
+
+def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,
+              run: Callable[[Node, SingleThreadedExecutor, Callable[[], bool]], None] | None = None,
+              errors: tuple[type[BaseException], ...] = (ParameterError,),
+              report: Callable[[BaseException], None] = _print_error,
+              grace_s: float = STOP_GRACE_S) -> int:
+    """The nodes' ``main()``: build the node and spin it until SIGINT or SIGTERM, destroy it, shut rclpy down.
+
+    Both signals are one clean stop: exit code 0, no traceback, within ``grace_s`` plus the
+    interpreter's exit. rclpy's own handlers are not installed: they shut the context down from
+    a thread of theirs while a callback still ran, whose next publish then raised RCLError
+    ("publisher's context is invalid"; or the executor's next wait set did), a traceback and
+    exit code 1. Here the context is shut down only after the node is destroyed.
+
+    The node is built and spun in a thread of its own (:class:`_NodeThread`) and the main thread
+    only waits, so a signal is seen at once whatever the node is doing. A stop lets the callback
+    running finish and destroys the node; one still running after ``grace_s`` (a long solve or
+    build, a C call that cannot be interrupted) is abandoned: the process exits at once with
+    code 0, as a supervisor's SIGKILL would have ended it anyway, only later and with no word.
+
+    ``run(node, executor, stopping)``, if given, replaces the spin (a node that drives its own
+    loop); it must return soon after ``stopping()`` turns True (the executor is woken then).
+    An exception of ``errors`` from building, running or destroying the node goes to ``report``
+    (one line) with exit code 1; any other is raised.
+    """
+    with _StopSignals() as signals:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            worker = _NodeThread(node_factory, run, signals.poke)
+            worker.start()
+            while not worker.done and signals.received is None:
+                signals.wait()
+            if not worker.done:
+                worker.request_stop()
+                worker.join(grace_s)
+                if worker.is_alive():
+                    _abandon(worker, grace_s)
+            worker.join()
+        finally:
+            rclpy.try_shutdown()
+    if worker.error is None:
+        return 0
+    if isinstance(worker.error, errors):
+        report(worker.error)
         return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    raise worker.error
+
+
+def _abandon(worker: _NodeThread, grace_s: float) -> None:
+    """Exit now, code 0, leaving the node's thread where it is (see :func:`spin_node`)."""
+    if worker.node is None:
+        name, what = os.path.basename((sys.argv or [""])[0]) or "uav_landing", "the node still being built"
+    else:
+        name, what = worker.node.get_name(), "a callback still running"
+    rclpy.logging.get_logger(name).warning(f"stopped {grace_s:g} s after the signal with {what}: exiting without it")
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
+class ClockWait:
+    """Whether a node on sim time still waits for its first /clock; the first time it does, one info line.
+
+    With ``use_sim_time`` and no /clock yet the node's clock reads 0, so every stamp looks zero or
+    far ahead of it (and at the plant's t = 0 the stamps are 0): a node that judges stamps against
+    its clock would warn about each stream every 5 s (its ThrottledWarner) until /clock runs. On
+    the wall clock it never waits. Asked only where an input is dropped, so it costs nothing else.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._running = False
+        self._told = False
+
+    def waiting(self) -> bool:
+        """True while the node's clock is ROS time and has not started (the first call logs it)."""
+        if self._running:
+            return False
+        clock = self._node.get_clock()
+        if not getattr(clock, "ros_time_is_active", False) or clock.now().nanoseconds > 0:
+            self._running = True
+            return False
+        if not self._told:
+            self._told = True
+            self._node.get_logger().info("waiting for /clock (use_sim_time is true): inputs whose stamps "
+                                         "cannot be judged yet are dropped without a warning")
+        return True
 
 
 # -- message conversions shared by the nodes ---------------------------------------------------

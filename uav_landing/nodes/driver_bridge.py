@@ -54,16 +54,16 @@ class DriverBridge(Node):
         self.malformed_count = 0
         self._clamped_since_report: set[str] = set()  # components clamped since the last diagnostics
 
-        self.cmd_vel_pub = create_publisher(self, Twist, "/ardrone/cmd_vel", COMMAND_QOS)
-        self.applied_pub = create_publisher(self, TwistStamped, "/uav_landing/command_applied", COMMAND_QOS)
-        self.land_pub = create_publisher(self, Empty, "/ardrone/land", COMMAND_QOS)
-        self.reset_pub = create_publisher(self, Empty, "/ardrone/reset", COMMAND_QOS)
+        self.cmd_vel_pub = create_publisher(self, Twist, "ardrone/cmd_vel", COMMAND_QOS)
+        self.applied_pub = create_publisher(self, TwistStamped, "uav_landing/command_applied", COMMAND_QOS)
+        self.land_pub = create_publisher(self, Empty, "ardrone/land", COMMAND_QOS)
+        self.reset_pub = create_publisher(self, Empty, "ardrone/reset", COMMAND_QOS)
         self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
-        self.tick_pub = create_publisher(self, TwistStamped, "/uav_landing/bridge_tick", COMMAND_QOS)
+        self.tick_pub = create_publisher(self, TwistStamped, "uav_landing/bridge_tick", COMMAND_QOS)
         self._tick_stamp = None  # the newest command's stamp (builtin_interfaces/Time): its tick's time
         self._sent = Twist()  # the cmd_vel last sent
-        self.create_subscription(TwistStamped, "/uav_landing/command", self._on_command, COMMAND_QOS)
-        self.create_subscription(String, "/uav_landing/status", self._on_status, COMMAND_QOS)
+        self.create_subscription(TwistStamped, "uav_landing/command", self._on_command, COMMAND_QOS)
+        self.create_subscription(String, "uav_landing/status", self._on_status, COMMAND_QOS)
         self.create_timer(1.0 / p.rate_hz, self._send)
         self.create_timer(1.0, self._diagnose)
         self.add_post_set_parameters_callback(self._on_params_changed)

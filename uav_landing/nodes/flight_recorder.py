@@ -4,32 +4,32 @@
                                           -p topics:="[/clock, /ardrone/imu, /my/topic:std_msgs/msg/String]"
                                           -p use_sim_time:=true]
 
-Types come from a table (:data:`uav_landing.bag.GRAPH_TOPICS`), so recording starts before any
-publisher exists; a topic outside it is given as ``name:pkg/msg/Type``. Messages are stamped
-with their receive time on the node's clock (``use_sim_time`` honoured). On Ctrl-C or SIGTERM
-the bag is closed cleanly (index and metadata.yaml written); a bag that cannot be created (the
-directory exists, a type is unknown) is one logged line and exit code 1.
+Types come from a table (:data:`uav_landing.bag.topics.RECORDED_TOPICS`), so recording starts
+before any publisher exists; a topic outside it is given as ``name:pkg/msg/Type``. Names are
+resolved as the node's own (``-r __ns:=/drone1`` records ``/drone1/ardrone/imu``, ``/clock`` stays
+``/clock``), and the bag holds the resolved names, as ``ros2 bag record`` does. Messages are
+stamped with their receive time on the node's clock (``use_sim_time`` honoured). On Ctrl-C or
+SIGTERM the bag is closed cleanly (index and metadata.yaml written); a bag that cannot be created
+(the directory exists, a type is unknown) is one logged line and exit code 1.
 """
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from datetime import datetime
+from typing import Callable
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from uav_landing.bag import GRAPH_TOPICS, KNOWN_TOPICS, STORAGES, BagError, BagWriter, message_class, message_definition
+from uav_landing.bag import STORAGES, BagError, BagWriter, message_class, message_definition
 from uav_landing.bag.recorder import Recorder
+from uav_landing.bag.topics import KNOWN_RECORDED_TOPICS, RECORDED_TOPICS, in_root, qos_kind
+from uav_landing.nodes.common import spin_node
 
 NAME = "flight_recorder"
 
@@ -39,28 +39,40 @@ def default_output_dir() -> str:
     return f"runs/{datetime.now().strftime('%Y%m%d-%H%M%S')}-flight"
 
 
-def parse_topics(entries: list[str] | None) -> dict[str, str]:
-    """topic -> type from ``name`` (a known topic) or ``name:pkg/msg/Type`` entries; BagError otherwise.
+def parse_topics(entries: list[str] | None, resolve: Callable[[str], str] = in_root) -> dict[str, str]:
+    """resolved topic -> type from ``name`` (a known topic) or ``name:pkg/msg/Type`` entries; BagError otherwise.
 
-    ':' cannot occur in a ROS name, so it separates name and type unambiguously.
+    ``resolve`` turns a name into the topic it names (a node's ``resolve_topic_name``; by default
+    as in the root namespace). No entries: every topic of the graph. ':' cannot occur in a ROS
+    name, so it separates name and type unambiguously.
     """
     if not entries:
-        return dict(GRAPH_TOPICS)
+        return {resolve(name): msgtype for name, msgtype in RECORDED_TOPICS.items()}
+    known = {resolve(name): msgtype for name, msgtype in KNOWN_RECORDED_TOPICS.items()}
     topics: dict[str, str] = {}
     unknown = []
     for entry in entries:
         name, _, msgtype = entry.strip().partition(":")
         name = name.strip()
-        if not name.startswith("/"):
-            raise BagError(f"topic '{name}' in 'topics' must be absolute (start with '/')")
-        msgtype = msgtype.strip() or KNOWN_TOPICS.get(name, "")
+        try:
+            topic = resolve(name)
+        except Exception as exc:  # noqa: BLE001 - rclpy's several kinds of invalid name
+            raise BagError(f"topic '{name}' in 'topics' is not a valid topic name: {exc}") from exc
+        msgtype = msgtype.strip() or known.get(topic, "")
         if not msgtype:
             unknown.append(name)
             continue
-        topics[name] = msgtype
+        topics[topic] = msgtype
     if unknown:
         raise BagError(f"no known type for {', '.join(unknown)}: give it as 'name:pkg/msg/Type'")
     return topics
+
+
+def recorded_qos(topics: dict[str, str], resolve: Callable[[str], str] = in_root) -> dict[str, str]:
+    """The QoS kind of each resolved topic of the table: the recorder's own lookup knows the
+    default namespace's names only."""
+    kinds = {resolve(name): qos_kind(name) for name in KNOWN_RECORDED_TOPICS}
+    return {topic: kinds[topic] for topic in topics if topic in kinds}
 
 
 class FlightRecorder(Node):
@@ -75,12 +87,12 @@ class FlightRecorder(Node):
                                         "default runs/<YYYYmmdd-HHMMSS>-flight, relative to the working directory"))
         d("storage", "mcap", ParameterDescriptor(
             read_only=True, description="rosbag2 storage plugin", additional_constraints="one of " + ", ".join(STORAGES)))
-        d("topics", list(GRAPH_TOPICS), ParameterDescriptor(
+        d("topics", list(RECORDED_TOPICS), ParameterDescriptor(
             type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
             description="topics to record: known names, or 'name:pkg/msg/Type' for others; "
                         "default every topic of the node graph (docs/design.md section 3)"))
         g = lambda name: self.get_parameter(name).value  # noqa: E731
-        topics = parse_topics(list(g("topics") or []))
+        topics = parse_topics(list(g("topics") or []), self.resolve_topic_name)
         for msgtype in set(topics.values()):  # every type checked before the directory exists
             message_class(msgtype)
             message_definition(msgtype)
@@ -89,13 +101,14 @@ class FlightRecorder(Node):
             self.writer.set_custom_data("recorded_by", f"uav_landing {NAME}")
             self.writer.set_custom_data("wall_start", datetime.now().astimezone().isoformat(timespec="seconds"))
             self.writer.set_custom_data("use_sim_time", str(bool(g("use_sim_time"))).lower())
-            self.recorder = Recorder(self, self.writer, topics)
+            self.recorder = Recorder(self, self.writer, topics, qos=recorded_qos(topics, self.resolve_topic_name))
             self._t0 = time.monotonic()
             self.get_logger().info(f"recording {len(topics)} topics into {self.writer.path} ({self.writer.storage})")
         except BaseException as exc:
-            # Before main() holds this node, nobody else would close the bag. Interrupted (Ctrl-C,
-            # SIGTERM shutting the context down): leave a valid, empty bag, as Ctrl-C promises.
-            # Failed: nothing was recorded, leave no directory in the way of a rerun.
+            # Before main() holds this node, nobody else would close the bag. Interrupted (the
+            # context shut down under it, when the node runs outside main()): leave a valid, empty
+            # bag, as Ctrl-C promises. Failed: nothing was recorded, leave no directory in the way
+            # of a rerun.
             if isinstance(exc, (KeyboardInterrupt, ExternalShutdownException)) or not self.context.ok():
                 self.writer.close()
             else:
@@ -125,53 +138,21 @@ class FlightRecorder(Node):
             super().destroy_node()
 
 
-@contextmanager
-def _signals_ignored() -> Iterator[None]:
-    """A second Ctrl-C or SIGTERM is ignored inside the block (it would cut the bag's closing short).
+RECORDER_GRACE_S = 10.0
+"""How long a stop waits for the bag to close (index and metadata.yaml): longer than the other
+nodes' STOP_GRACE_S, because a bag cut short is lost and closing one takes milliseconds unless the
+disk stalls."""
 
-    Python-level handlers, not a thread's signal mask: Fast DDS's threads would take a
-    process-directed signal the main thread masks.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {s: signal.signal(s, lambda *_: None) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
+
+def _log_error(exc: BaseException) -> None:
+    rclpy.logging.get_logger(NAME).error(" ".join(str(exc).split()))
 
 
 def main(args: list[str] | None = None) -> int:
-    """Exit code 0 once the bag is closed, 1 (one logged line, no traceback) when it cannot be made or closed."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        # The executor first: a Ctrl-C inside rclpy's Executor() leaves a half-built one (a
-        # traceback from its __del__), and the node's "recording" line means Ctrl-C is safe now.
-        executor = SingleThreadedExecutor()
-        node = FlightRecorder()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C / SIGTERM: the bag is closed below (or was, if it came during start-up)
-    except _rclpy.RCLError:
-        if rclpy.ok():
-            raise
-        # SIGTERM shut the context down under rclpy's feet during start-up: a stop like any other
-    except (BagError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        # The bag cannot be made, or rclpy refused a parameter (`topics:=/a` is a string): one line.
-        rclpy.logging.get_logger(NAME).error(" ".join(str(exc).split()))
-        code = 1
-    finally:
-        if node is not None:
-            try:
-                with _signals_ignored():
-                    node.destroy_node()
-            except BagError as exc:
-                rclpy.logging.get_logger(NAME).error(str(exc))
-                code = 1
-        rclpy.try_shutdown()
-    return code
+    """Exit code 0 once the bag is closed, 1 (one logged line, no traceback) when it cannot be made or closed.
+
+    A bad setup is a BagError, or a parameter rclpy refused (`topics:=/a` is a string).
+    """
+    return spin_node(FlightRecorder, args, errors=(BagError, InvalidParameterTypeException,
+                                                   InvalidParameterValueException),
+                     report=_log_error, grace_s=RECORDER_GRACE_S)

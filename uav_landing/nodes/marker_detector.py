@@ -83,12 +83,12 @@ class MarkerDetectorNode(Node):
         self._last_detection: Time | None = None
         self._detect_s: deque[float] = deque(maxlen=100)  # wall time per frame: a CPU cost, not sim time
 
-        self.pose_pub = create_publisher(self, PoseStamped, "/uav_landing/marker_pose", SENSOR_QOS)
-        self.cov_pub = create_publisher(self, PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov", SENSOR_QOS)
-        self.debug_pub = create_publisher(self, Image, "/uav_landing/marker_debug", SENSOR_QOS)
+        self.pose_pub = create_publisher(self, PoseStamped, "uav_landing/marker_pose", SENSOR_QOS)
+        self.cov_pub = create_publisher(self, PoseWithCovarianceStamped, "uav_landing/marker_pose_cov", SENSOR_QOS)
+        self.debug_pub = create_publisher(self, Image, "uav_landing/marker_debug", SENSOR_QOS)
         self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
-        self.create_subscription(Image, "/ardrone/front/image_raw", self._on_image, SENSOR_QOS)
-        self.create_subscription(CameraInfo, "/ardrone/front/camera_info", self._on_camera_info, SENSOR_QOS)
+        self.create_subscription(Image, "ardrone/front/image_raw", self._on_image, SENSOR_QOS)
+        self.create_subscription(CameraInfo, "ardrone/front/camera_info", self._on_camera_info, SENSOR_QOS)
         self.create_timer(1.0, self._diagnose)
         # Validated already by the schema's on-set callback; the detector is cheap to rebuild.
         self.add_post_set_parameters_callback(lambda _params: setattr(self, "detector", self._build_detector()))

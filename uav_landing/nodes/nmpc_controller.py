@@ -141,17 +141,17 @@ class NmpcControllerNode(Node):
         self.last = None  # the newest ControlOutput
         self.sent = HOVER.copy()  # the command published at the last tick: what flies until this one
 
-        self.cmd_pub = create_publisher(self, TwistStamped, "/uav_landing/command", COMMAND_QOS)
-        self.status_pub = create_publisher(self, String, "/uav_landing/status", COMMAND_QOS)
-        self.horizon_pub = create_publisher(self, Int32, "/uav_landing/horizon", COMMAND_QOS)
-        self.plan_pub = create_publisher(self, Path, "/uav_landing/plan", COMMAND_QOS)
-        self.markers_pub = create_publisher(self, MarkerArray, "/uav_landing/markers", COMMAND_QOS)
+        self.cmd_pub = create_publisher(self, TwistStamped, "uav_landing/command", COMMAND_QOS)
+        self.status_pub = create_publisher(self, String, "uav_landing/status", COMMAND_QOS)
+        self.horizon_pub = create_publisher(self, Int32, "uav_landing/horizon", COMMAND_QOS)
+        self.plan_pub = create_publisher(self, Path, "uav_landing/plan", COMMAND_QOS)
+        self.markers_pub = create_publisher(self, MarkerArray, "uav_landing/markers", COMMAND_QOS)
         self.markers = LandingMarkers(self.model, FRAME_ID)
         self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
         for stream, kind, conv in (("quad_state", Odometry, quad_state_of),
                                    ("platform_state", Odometry, platform_state_of),
                                    ("platform_input", TwistStamped, platform_input_of)):
-            self.create_subscription(kind, f"/uav_landing/{stream}",
+            self.create_subscription(kind, f"uav_landing/{stream}",
                                      lambda msg, s=stream, c=conv: self._on_estimate(s, c, msg), SENSOR_QOS)
         self.create_service(Trigger, "~/start", self._on_start)
         self.create_service(Trigger, "~/abort", self._on_abort)

@@ -39,7 +39,8 @@ gating (stale / NaN / numerically rejected updates) live there.
 
 Malformed inputs (NaN / inf, a zero-norm quaternion, a zero stamp or one more than
 ``max_future_s`` ahead of the clock) are dropped with a throttled warning and counted in
-/diagnostics, never raised.
+/diagnostics, never raised; on sim time before the first /clock, when no stamp can be judged,
+such stamps are dropped quietly and not counted (:class:`uav_landing.nodes.common.ClockWait`).
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ from uav_landing.estimation import PlatformUKF
 from uav_landing.estimation.quad_history import QuadHistory
 from uav_landing.geometry import E_inv, R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, PlatformGeometry
-from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
+from uav_landing.nodes.common import (create_publisher, ClockWait, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
                                       float_range, quaternion_xyzw, read_params, rotation_of, spin_node,
                                       stamp_s, ThrottledWarner)
 from uav_landing.params import CameraParams, PlatformEstimatorParams, PlatformParams, config_dir, read_ros_yaml
@@ -106,6 +107,7 @@ class PlatformEstimatorNode(Node):
         d("max_future_s", 1.0, ParameterDescriptor(
             description="[s] stamps further ahead of the node clock are malformed"))
         self.warner = ThrottledWarner(self.get_logger().warning)
+        self.clock_wait = ClockWait(self)
         self.ukf: PlatformUKF | None = None
         self._build_models()
         self.ranges = 0
@@ -114,16 +116,16 @@ class PlatformEstimatorNode(Node):
         self.rejected: dict[str, int] = {}  # by the node (malformed, no quad state), before the filter
         self._last_marker: Time | None = None
 
-        self.state_pub = create_publisher(self, Odometry, "/uav_landing/platform_state", COMMAND_QOS)
-        self.input_pub = create_publisher(self, TwistStamped, "/uav_landing/platform_input", COMMAND_QOS)
+        self.state_pub = create_publisher(self, Odometry, "uav_landing/platform_state", COMMAND_QOS)
+        self.input_pub = create_publisher(self, TwistStamped, "uav_landing/platform_input", COMMAND_QOS)
         self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
         if self.get_parameter("use_marker_covariance").value:
-            self.create_subscription(PoseWithCovarianceStamped, "/uav_landing/marker_pose_cov",
+            self.create_subscription(PoseWithCovarianceStamped, "uav_landing/marker_pose_cov",
                                      self._on_marker_cov, SENSOR_QOS)
         else:
-            self.create_subscription(PoseStamped, "/uav_landing/marker_pose", self._on_marker, SENSOR_QOS)
-        self.create_subscription(Odometry, "/uav_landing/quad_state", self._on_quad_state, SENSOR_QOS)
-        self.create_subscription(Range, "/ardrone/altitude", self._on_range, SENSOR_QOS)
+            self.create_subscription(PoseStamped, "uav_landing/marker_pose", self._on_marker, SENSOR_QOS)
+        self.create_subscription(Odometry, "uav_landing/quad_state", self._on_quad_state, SENSOR_QOS)
+        self.create_subscription(Range, "ardrone/altitude", self._on_range, SENSOR_QOS)
         self.create_timer(1.0 / float(self.get_parameter("publish_rate_hz").value), self._publish)
         self.create_timer(1.0, self._diagnose)
         self.add_post_set_parameters_callback(self._on_params_set)
@@ -159,19 +161,24 @@ class PlatformEstimatorNode(Node):
         self.rejected[key] = self.rejected.get(key, 0) + 1
         self.warner.warn(key, message)
 
-    def _stamp_problem(self, t: float) -> str | None:
-        if not math.isfinite(t) or t <= 0.0:
-            return f"zero or invalid stamp {t}"
+    def _stamp_ok(self, t: float, stream: str, what: str) -> bool:
+        """Whether stamp t can be used; if not, the drop is counted and warned as ``<stream>.stamp``."""
         now = self.get_clock().now().nanoseconds * 1e-9
-        if t > now + float(self.get_parameter("max_future_s").value):
-            return f"stamp {t:.3f} is {t - now:.3f} s ahead of the clock"
-        return None
+        if not math.isfinite(t) or t <= 0.0:
+            problem = f"zero or invalid stamp {t}"
+        elif t > now + float(self.get_parameter("max_future_s").value):
+            problem = f"stamp {t:.3f} is {t - now:.3f} s ahead of the clock"
+        else:
+            return True
+        # On sim time before /clock runs every stamp is zero or ahead of a clock at 0: nothing is
+        # wrong with the input yet.
+        if not self.clock_wait.waiting():
+            self._reject(f"{stream}.stamp", f"dropped {what}: {problem}")
+        return False
 
     def _on_quad_state(self, msg: Odometry) -> None:
         t = stamp_s(msg.header.stamp)
-        problem = self._stamp_problem(t)
-        if problem:
-            self._reject("quad_state.stamp", f"dropped a quad state: {problem}")
+        if not self._stamp_ok(t, "quad_state", "a quad state"):
             return
         p, v, w = msg.pose.pose.position, msg.twist.twist.linear, msg.twist.twist.angular
         R = rotation_of(msg.pose.pose.orientation)
@@ -215,9 +222,7 @@ class PlatformEstimatorNode(Node):
     def _fuse(self, header, pose, cov: np.ndarray | None) -> None:
         self.markers += 1
         t = stamp_s(header.stamp)
-        problem = self._stamp_problem(t)
-        if problem:
-            self._reject("marker.stamp", f"dropped a marker pose: {problem}")
+        if not self._stamp_ok(t, "marker", "a marker pose"):
             return
         R_cp = rotation_of(pose.orientation)
         if isinstance(R_cp, str):
@@ -254,9 +259,7 @@ class PlatformEstimatorNode(Node):
     def _on_range(self, msg: Range) -> None:
         self.ranges += 1
         t = stamp_s(msg.header.stamp)
-        problem = self._stamp_problem(t)
-        if problem:
-            self._reject("range.stamp", f"dropped an altitude range: {problem}")
+        if not self._stamp_ok(t, "range", "an altitude range"):
             return
         r = msg.range
         if not math.isfinite(r) or r < 0.0 or (msg.max_range > 0.0 and r > msg.max_range):

@@ -34,7 +34,9 @@ Message stamps drive the filter (``header.stamp``), the node clock (``use_sim_ti
   rotation part of the pose covariance is the ZYX Euler-angle covariance (roll, pitch, yaw),
   an approximation of the rotation-vector covariance (exact at small angles, level flight).
 - Malformed messages (NaN/inf fields, zero or negative stamps, zero-norm quaternion) are dropped
-  with a throttled warning and counted; the filter's own drop counters (stale, nan, rejected)
+  with a throttled warning and counted (on sim time before the first /clock a zero stamp is dropped
+  quietly and not counted: :class:`uav_landing.nodes.common.ClockWait`); the filter's own drop
+  counters (stale, nan, rejected)
   go to ``/diagnostics`` at 1 Hz with the accepted counts and the age of the last update.
 """
 
@@ -57,7 +59,7 @@ from uav_landing.estimation import QuadUKF
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import QuadrotorModel
 from uav_landing.models.mobile_robot import ground_normal
-from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
+from uav_landing.nodes.common import (create_publisher, ClockWait, COMMAND_QOS, SENSOR_QOS, declare_from_schema,
                                       float_range, read_params, spin_node, stamp_s, ThrottledWarner)
 from uav_landing.params import (LatencyParams, LowLevelGains, QuadEstimatorParams, QuadrotorParams, config_dir,
                                 read_ros_yaml)
@@ -143,6 +145,7 @@ class QuadEstimatorNode(Node):
         self._f_skipped: list[np.ndarray] = []  # specific forces of the samples not fused since the last
 
         self.warner = ThrottledWarner(self.get_logger().warning)
+        self.clock_wait = ClockWait(self)
         self.ukf: QuadUKF | None = None
         self.malformed: Counter[str] = Counter()  # node-side drops by "<stream>.<reason>"
         self.received: Counter[str] = Counter()
@@ -151,12 +154,12 @@ class QuadEstimatorNode(Node):
         self._last_update: Time | None = None  # node clock at the last accepted measurement
         self.skipped_imu = 0  # IMU samples not fused (imu_fusion_rate_hz)
 
-        self.state_pub = create_publisher(self, Odometry, "/uav_landing/quad_state", SENSOR_QOS)
+        self.state_pub = create_publisher(self, Odometry, "uav_landing/quad_state", SENSOR_QOS)
         self.diag_pub = create_publisher(self, DiagnosticArray, "/diagnostics", COMMAND_QOS)
-        self.create_subscription(Imu, "/ardrone/imu", self._on_imu, SENSOR_QOS)
-        self.create_subscription(Range, "/ardrone/altitude", self._on_altitude, SENSOR_QOS)
-        self.create_subscription(TwistStamped, "/ardrone/velocity", self._on_velocity, SENSOR_QOS)
-        self.create_subscription(TwistStamped, "/uav_landing/command_applied", self._on_command, COMMAND_QOS)
+        self.create_subscription(Imu, "ardrone/imu", self._on_imu, SENSOR_QOS)
+        self.create_subscription(Range, "ardrone/altitude", self._on_altitude, SENSOR_QOS)
+        self.create_subscription(TwistStamped, "ardrone/velocity", self._on_velocity, SENSOR_QOS)
+        self.create_subscription(TwistStamped, "uav_landing/command_applied", self._on_command, COMMAND_QOS)
         self.create_timer(1.0 / g("publish_rate_hz").value, self._publish)
         self.create_timer(1.0, self._diagnose)
         self.add_post_set_parameters_callback(self._on_params_set)
@@ -177,7 +180,10 @@ class QuadEstimatorNode(Node):
     def _stamp(self, stream: str, header) -> float | None:
         t = stamp_s(header.stamp)
         if header.stamp.sec < 0 or t <= 0.0:
-            self._drop(stream, "stamp", f"stamp {header.stamp.sec}.{header.stamp.nanosec:09d} is not positive")
+            # On sim time before /clock runs these are the plant's t = 0 (or a source as unstarted
+            # as the clock): not malformed, and nothing to warn about yet.
+            if not self.clock_wait.waiting():
+                self._drop(stream, "stamp", f"stamp {header.stamp.sec}.{header.stamp.nanosec:09d} is not positive")
             return None
         return t
 

@@ -75,6 +75,11 @@ with ``stamp_clock`` wall the wall clock), ``min_clearance_m`` and ``motors_off_
 uav-landing-sim reports them, and the touchdown figures (:func:`touchdown_metrics`). Times are
 scenario time (since the start) unless named otherwise.
 
+Topics are named relative to the node's namespace (``/clock`` excepted: one clock per system), and
+so are ``start_when_subscribed``'s and ``lockstep_tick_topic``'s when given relative: ``-r
+__ns:=/drone1`` publishes ``/drone1/ardrone/imu`` and listens to ``/drone1/uav_landing/bridge_tick``.
+The names above are those of the default namespace.
+
 Model values come from the package's ardrone_pioneer.yaml (file, not parameters), all but
 ``model.latency.*``; those, ``sim.*`` and ``sensors.*`` are declared from their schemas with
 ardrone_pioneer.yaml / sim.yaml / estimators.yaml as defaults.
@@ -275,18 +280,18 @@ class SimPlant(Node):
         pub = lambda t, name, q=SENSOR_QOS: create_publisher(self, t, name, q)  # noqa: E731
         # on the wall clock a /clock would only mislead: the graph runs on system time, as on the hardware
         self.clock_pub = pub(Clock, "/clock", COMMAND_QOS) if self.stamp_clock == "sim" else None
-        self.imu_pub, self.alt_pub = pub(Imu, "/ardrone/imu"), pub(Range, "/ardrone/altitude")
-        self.vel_pub = pub(TwistStamped, "/ardrone/velocity")
-        self.image_pub, self.info_pub = pub(Image, "/ardrone/front/image_raw"), pub(CameraInfo, "/ardrone/front/camera_info")
-        self.odom_pub, self.quad_pub = pub(Odometry, "/pioneer/odom"), pub(Odometry, "/sim/quad_state")
-        self.platform_pub = pub(Odometry, "/sim/platform_state")
-        self.outcome_pub = pub(String, "/sim/outcome", COMMAND_QOS)
-        self.create_subscription(Twist, "/ardrone/cmd_vel", self._on_cmd_vel, COMMAND_QOS)
-        self.create_subscription(Empty, "/ardrone/reset", self._on_reset, COMMAND_QOS)
+        self.imu_pub, self.alt_pub = pub(Imu, "ardrone/imu"), pub(Range, "ardrone/altitude")
+        self.vel_pub = pub(TwistStamped, "ardrone/velocity")
+        self.image_pub, self.info_pub = pub(Image, "ardrone/front/image_raw"), pub(CameraInfo, "ardrone/front/camera_info")
+        self.odom_pub, self.quad_pub = pub(Odometry, "pioneer/odom"), pub(Odometry, "sim/quad_state")
+        self.platform_pub = pub(Odometry, "sim/platform_state")
+        self.outcome_pub = pub(String, "sim/outcome", COMMAND_QOS)
+        self.create_subscription(Twist, "ardrone/cmd_vel", self._on_cmd_vel, COMMAND_QOS)
+        self.create_subscription(Empty, "ardrone/reset", self._on_reset, COMMAND_QOS)
         if self._on_ticks:
             self.create_subscription(TwistStamped, self.tick_topic, self._on_tick_message, COMMAND_QOS)
-        self.create_subscription(Empty, "/ardrone/land", self._on_land, COMMAND_QOS)
-        self.create_subscription(Empty, "/ardrone/takeoff",
+        self.create_subscription(Empty, "ardrone/land", self._on_land, COMMAND_QOS)
+        self.create_subscription(Empty, "ardrone/takeoff",
                                  lambda _m: self.get_logger().info("takeoff ignored: the scenario starts airborne"), COMMAND_QOS)
         self._waiting_for = self._parse_wait_for(list(wait_for.value or []))
         self._wait_until = time.monotonic() + float(g("start_wait_timeout_s"))
@@ -302,9 +307,14 @@ class SimPlant(Node):
                       not p.topic_name.startswith("/parameter_events")}
         out: dict[str, tuple[object, int]] = {}
         for entry in entries:
-            topic, sep, n = entry.rpartition(":")
+            name, sep, n = entry.rpartition(":")
             if not sep or not n.strip().isdigit():
                 raise ValueError(f"start_when_subscribed: {entry!r} is not 'TOPIC:N' (N a whole number)")
+            try:
+                # relative to the node's namespace, as its publishers' names are
+                topic = self.resolve_topic_name(name.strip())
+            except Exception as exc:  # noqa: BLE001 - rclpy's several kinds of invalid name
+                raise ValueError(f"start_when_subscribed: {name!r} is not a valid topic name ({exc})") from exc
             if topic not in publishers:
                 raise ValueError(f"start_when_subscribed: {topic!r} is not a topic sim_plant publishes "
                                  f"({', '.join(sorted(publishers))})")
