@@ -77,7 +77,7 @@ def test_write_params_is_a_ros_parameter_file_with_the_scenario_platform(tmp_pat
         plant = Node("sim_plant", context=context, automatically_declare_parameters_from_overrides=True)
         assert Path(plant.get_parameter("scenario").value) == PAPER.resolve()
         assert plant.get_parameter("lockstep").value is True  # on the controller's ticks
-        assert plant.get_parameter("lockstep_tick_topic").value == "/uav_landing/bridge_tick"
+        assert plant.get_parameter("lockstep_tick_topic").value == "uav_landing/bridge_tick"
         assert plant.get_parameter("real_time_factor").value == DEFAULT_RTF
         assert Node("quad_estimator", context=context, automatically_declare_parameters_from_overrides=True
                     ).get_parameter("altitude.ground_slope_deg").value == pytest.approx(13.0)  # the paper's ramp

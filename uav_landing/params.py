@@ -613,13 +613,10 @@ def check_node_parameters(path: str | Path, source: str | None = None) -> None:
 
 
 def config_dir() -> Path:
-    """The package's config directory: the source tree's, else the installed share/ one."""
-    here = Path(__file__).resolve().parent.parent / "config"
-    if here.is_dir():
-        return here
-    import sys
+    """The package's config directory, found as ``ros2 run`` finds the package (:mod:`uav_landing.paths`)."""
+    from uav_landing.paths import config_dir as find
 
-    return Path(sys.prefix) / "share" / "uav_landing" / "config"
+    return find()
 
 
 def upgrade_recorded_parameters(params_yaml: str) -> str:

@@ -92,7 +92,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="fly the scenario with this seed of its random disturbances instead of its own "
                         "(a copy of the scenario file goes to the flight's directory)")
     p.add_argument("--write-params", type=Path, metavar="FILE",
-                   help="write the generated parameter file and exit without running")
+                   help="write the generated parameter file and exit without running (the nodes "
+                        "started by hand with --params-file FILE fly the same flight)")
+    p.add_argument("--namespace", metavar="NS", default="",
+                   help="with --write-params: key the file's sections for nodes started in NS "
+                        "(-r __ns:=NS); a bare node name matches the root namespace only")
     p.add_argument("--real-time-factor", type=float, metavar="F",
                    help=f"sim time per wall time (default {DEFAULT_RTF}; {FREE_RUN_RTF} with --free-run)")
     p.add_argument("--free-run", action="store_true",
@@ -171,7 +175,7 @@ def build_params(scenario_path: Path, scenario: Any, extra: Sequence[Path] = (),
     alt.setdefault("ground_slope_heading_deg", float(scenario.ground.slope_heading_deg))
     plant = doc.setdefault(PLANT, {"ros__parameters": {}})["ros__parameters"]
     plant.update({"scenario": str(Path(scenario_path).resolve()), "lockstep": bool(lockstep),
-                  "lockstep_tick_topic": "/uav_landing/bridge_tick" if lockstep else "",
+                  "lockstep_tick_topic": "uav_landing/bridge_tick" if lockstep else "",
                   "real_time_factor": float(real_time_factor)})
     for key, value in PLANT_RATES.items():
         plant.setdefault(key, value)
@@ -192,7 +196,9 @@ def write_params(doc: dict[str, Any], path: Path) -> None:
 
 # -- processes -------------------------------------------------------------------------------
 def executable_dir() -> Path:
-    return Path(sys.prefix) / "lib" / "uav_landing"
+    from uav_landing.paths import executable_dir as find
+
+    return find()
 
 
 class Processes:
@@ -537,6 +543,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error("--real-time-factor must be in (0, 10]")
     if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
         return _error(f"--seed {args.seed}: a scenario's seed is in 0 .. {2**32 - 1}")
+    if args.namespace and not args.write_params:
+        return _error("--namespace goes with --write-params (the stack's own flights run in the root namespace)")
     if args.seed is not None and args.write_params:
         return _error("--seed with --write-params: set the seed in a copy of the scenario file instead")
     with tempfile.TemporaryDirectory(prefix="uav_landing_stack_") as tmp:
@@ -562,7 +570,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ParameterError as exc:
             return _error(str(exc))
         if args.write_params:
-            write_params(doc, args.write_params)
+            from uav_landing.launching import namespaced
+
+            try:
+                write_params(namespaced(doc, args.namespace), args.write_params)
+            except ParameterError as exc:
+                return _error(str(exc))
             print(f"wrote {args.write_params}")
             return 0
         topics = recorded_topics(args.record_images)
