@@ -91,5 +91,10 @@ def test_bridge_defaults_are_the_sdk_outdoor_limits():
     p = build(BridgeParams, {})
     assert p.limits == DriverLimits(0.35, 1.0, 3.49)
     assert (p.command_timeout_s, p.motors_off, p.rate_hz) == (0.3, "reset", 50.0)
+    assert (p.lost_timeout_s, p.climb_speed_mps, p.climb_s) == (1.0, 0.3, 1.0)  # the supervisor's
     with pytest.raises(ParameterError, match="motors_off"):
         build(BridgeParams, {"motors_off": "cut"})
+    with pytest.raises(ParameterError, match="lost_timeout_s"):
+        build(BridgeParams, {"lost_timeout_s": 0.0})
+    with pytest.raises(ParameterError, match="climb_speed_mps"):
+        build(BridgeParams, {"climb_speed_mps": -0.3})  # a climb, never a descent

@@ -72,7 +72,12 @@ def clamped_components(u_q: Sequence[float], limits: DriverLimits) -> tuple[str,
 
 
 class Watchdog:
-    """Hover unless a fresh command arrived within ``timeout_s`` (on an injectable clock, in s)."""
+    """Hover unless a fresh command arrived within ``timeout_s`` (on an injectable clock, in s).
+
+    The bare check. The bridge flies :class:`uav_landing.drivers.supervisor.Supervisor`, which
+    holds the same timeout (expired from the edge on, so that a timer armed for the deadline
+    finds it reached) and what follows the hover: climb and land, motors off.
+    """
 
     def __init__(self, timeout_s: float = 0.3, clock: Callable[[], float] = time.monotonic) -> None:
         self.timeout_s = timeout_s

@@ -31,10 +31,19 @@ class DriverLimits:
 
 @dataclass(frozen=True)
 class BridgeParams:
-    """The driver bridge: limits, watchdog and what "motors off" means."""
+    """The driver bridge: limits, watchdog, its supervisor (:mod:`uav_landing.drivers.supervisor`:
+    hover, then climb and land when the controller is lost) and what "motors off" means."""
 
     limits: DriverLimits = spec("-", desc="the drone's cmd_vel normalisation")
     command_timeout_s: float = spec("s", 0.02, 5.0, "no fresh command for this long: hover", default=0.3)
+    lost_timeout_s: float = spec("s", 0.1, 10.0, "a hover while the controller flies (APPROACH, LANDING) lasting "
+                                 "this long (its commands missing, its status silent, or its own hover): the "
+                                 "controller is lost, climb then land, latched", default=1.0)
+    climb_speed_mps: float = spec("m/s", 0.0, 1.0, "the climb before a lost or aborted flight's /ardrone/land: "
+                                  "vertical speed up, level, clear of a platform driving under the hover",
+                                  default=0.3)
+    climb_s: float = spec("s", 0.0, 5.0, "how long that climb lasts before /ardrone/land (0: land at once)",
+                          default=1.0)
     motors_off: str = spec("-", desc="COMPLETE cuts the motors with reset (emergency toggle, immediate) "
                            "or land (the drone's own landing routine)", choices=("reset", "land"), default="reset")
     rate_hz: float = spec("Hz", 20.0, 200.0, "cmd_vel publication rate; the drone wants a command every 50 ms or less",
