@@ -275,3 +275,130 @@ def test_start_waits_for_the_robots_motion_to_settle(rig):
     rig.publish_estimates(input_std=(0.05, 0.04))  # settled
     res = rig.call(rig.start)
     assert res.success, res.message
+
+
+# -- failing safe: lost sensors behind an estimate, stamps from another clock, absurd values --------
+
+
+def test_sensors_that_stop_while_commands_go_on_make_it_hover_within_the_stale_limit(context):
+    """The review's finding, through quad_estimator: IMU, altitude and velocity stop while the
+    bridge's command_applied goes on. The commands used to move UKF 1's clock, quad_state stayed
+    milliseconds old and the controller flew on dead reckoning. Its stamp is its measurements'
+    now: the controller hovers within stale_timeout_s and one period of the last sample."""
+    from sensor_msgs.msg import Imu, Range
+
+    from test_quad_estimator_node import imu_msg, range_msg, velocity_msg
+    from uav_landing.nodes.quad_estimator import QuadEstimatorNode
+
+    rig = Rig(context)
+    est = QuadEstimatorNode(context=context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    rig.executor.add_node(est)
+    try:
+        p = rig.probe
+        imu_pub = p.create_publisher(Imu, "/ardrone/imu", SENSOR_QOS)
+        range_pub = p.create_publisher(Range, "/ardrone/altitude", SENSOR_QOS)
+        vel_pub = p.create_publisher(TwistStamped, "/ardrone/velocity", SENSOR_QOS)
+        applied = p.create_publisher(TwistStamped, "/uav_landing/command_applied", COMMAND_QOS)
+        p.create_subscription(TwistStamped, "/uav_landing/command", applied.publish, COMMAND_QOS)  # the bridge
+        assert rig.spin_until(lambda: all(x.get_subscription_count() > 0 for x in (imu_pub, range_pub, vel_pub,
+                                                                                   applied)))
+        # UKF 1 starts at (0, 0, range): the robot placed so that this is the paper's start
+        x_m = rig.x_m.copy()
+        x_m[0:2] -= rig.x_q[0:2]
+        height = float(rig.x_q[2])
+        level = [0.0, 0.0, 0.0, 1.0]
+        dt = rig.node.model.dt
+        limit = rig.node.get_parameter("stale_timeout_s").value
+
+        def step(t, sensors=True):
+            rig.set_time(t)
+            if sensors:
+                n = est.received["imu"]
+                if not est.received["altitude"] or round((t - T0) / 0.01) % 5 == 0:
+                    range_pub.publish(range_msg(t, height))
+                    vel_pub.publish(velocity_msg(t, [0.0, 0.0, 0.0]))
+                imu_pub.publish(imu_msg(t, level, [0.0, 0.0, 0.0]))
+                assert rig.spin_until(lambda: est.received["imu"] > n)
+            s, i = platform_msgs(t, x_m, rig.u_m)
+            rig.plat_pub.publish(s)
+            rig.input_pub.publish(i)
+            rig.spin_until(lambda: False, 0.003)
+
+        t = T0
+        for k in range(1, 41):  # 0.4 s of sensors before the start
+            t = T0 + 0.01 * k
+            step(t)
+        assert est.ukf is not None and est.ukf.state[2] == pytest.approx(height, abs=0.05)
+        res = rig.call(rig.start)
+        assert res.success, res.message
+        for _ in range(48):  # 0.48 s of flight on fresh measurements
+            t += 0.01
+            step(t)
+        flown = [m for m in rig.cmds if stamp_of(m) > T0 + 0.4]
+        assert any(np.any(cmd_vector(m) != 0.0) for m in flown)  # it does fly
+        t_stop = t
+        n_cmds = len(rig.cmds)
+        for _ in range(60):  # the sensors stop; commands and the platform estimate go on
+            t += 0.01
+            step(t, sensors=False)
+        after = rig.cmds[n_cmds:]
+        hover = [stamp_of(m) for m in after if np.all(cmd_vector(m) == 0.0)]
+        assert hover, [cmd_vector(m) for m in after]
+        first = min(hover)
+        assert limit < first - t_stop <= limit + dt + 1e-6, (first - t_stop)
+        assert all(s in hover for s in (stamp_of(m) for m in after) if s >= first)  # and it stays there
+        assert est.ukf.t > t_stop + limit  # the commands did move UKF 1's model on (until the hover repeats)
+        assert rig.status[-1] in ("APPROACH", "LANDING")  # hovering in flight, ready to resume
+        message = rig.diags[-1].status[0].message
+        assert "stale" in message and "quad_state" in message and "platform_state" not in message
+    finally:
+        rig.executor.remove_node(est)
+        est.destroy_node()
+        rig.close()
+
+
+def stamp_of(msg):
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def test_a_stamp_far_ahead_is_dropped_and_the_controller_goes_on(rig):
+    import time
+
+    rig.publish_estimates()
+    kept = rig.node.est["quad_state"][0]
+    start = time.monotonic()
+    rig.quad_pub.publish(odom(rig.t + 1e5, rig.x_q))
+    assert rig.spin_until(lambda: rig.node.dropped["quad_state"] == 1, timeout_s=1.0)
+    rig.quad_pub.publish(odom(time.time(), rig.x_q))  # the wall clock's stamps on sim time
+    assert rig.spin_until(lambda: rig.node.dropped["quad_state"] == 2, timeout_s=1.0)
+    assert rig.node.est["quad_state"][0] == kept
+    n = len(rig.status)
+    rig.set_time(rig.t + rig.node.model.dt)
+    assert rig.spin_until(lambda: len(rig.status) > n, timeout_s=1.0) and time.monotonic() - start < 1.5
+    assert rig.call(rig.start).success  # the good estimates were kept
+
+
+def test_absurd_values_in_an_estimate_are_dropped_and_it_goes_on(rig):
+    bad = odom(rig.t, rig.x_q)
+    o = bad.pose.pose.orientation
+    o.x, o.y, o.z, o.w = 1e200, 0.0, 0.0, 1.0
+    assert quad_state_of(bad) == "quaternion norm 1e+200 outside [0.5, 2]"
+    rig.quad_pub.publish(bad)
+    bad = odom(rig.t, rig.x_q)
+    bad.twist.twist.angular.x = 1e300
+    assert "beyond 50 rad/s" in quad_state_of(bad)
+    rig.quad_pub.publish(bad)
+    bad = odom(rig.t, rig.x_q)
+    bad.pose.pose.position.y = 1e5
+    rig.quad_pub.publish(bad)
+    assert rig.spin_until(lambda: rig.node.dropped["quad_state"] == 3)
+    assert "quad_state" not in rig.node.est
+    s, i = platform_msgs(rig.t, rig.x_m, [1e300, 0.0])
+    assert "v of 1e+300 m/s" in platform_state_of(s)
+    rig.plat_pub.publish(s)
+    rig.input_pub.publish(i)
+    assert rig.spin_until(lambda: rig.node.dropped["platform_state"] == 1 and rig.node.dropped["platform_input"] == 1)
+    rig.publish_estimates()
+    assert rig.call(rig.start).success
+    rig.periods(2)
+    assert rig.status[-1] in ("APPROACH", "LANDING")

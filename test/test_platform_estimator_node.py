@@ -300,9 +300,14 @@ def test_malformed_inputs_are_dropped_and_counted(rig, models, model_params):
     # the good one still initialises the filter, and a stale one is the filter's to drop
     rig.send_marker(good)
     assert rig.node.ukf is not None and rig.node.ukf.accepted["marker"] == 1
-    rig.send_quad(quad_msg(t - 1.0, x_q))  # paired by stamp: the nearest quad state is this one
-    rig.send_marker(marker_msg(t - 1.0, *marker(camera, geometry, x_q, x_m, params, rng), params))
+    # older than the replay window (0.3 + 0.02 s) behind the filter, not yet behind the node clock by
+    # more than the window and max_lag_s (0.5 s): the filter's own stale check
+    rig.send_quad(quad_msg(t - 0.5, x_q))  # paired by stamp: the nearest quad state is this one
+    rig.send_marker(marker_msg(t - 0.5, *marker(camera, geometry, x_q, x_m, params, rng), params))
     assert rig.node.ukf.dropped == {"marker.stale": 1}
+    # further behind the node clock: refused at the door
+    rig.send_marker(marker_msg(t - 1.0, *marker(camera, geometry, x_q, x_m, params, rng), params))
+    assert rig.node.rejected["marker.stamp"] == 3 and rig.node.ukf.dropped == {"marker.stale": 1}
     rig.set_time(t + 1.1)
     assert rig.spin_until(lambda: rig.diagnostics and "filter.marker.stale" in
                           {kv.key: kv.value for kv in rig.diagnostics[-1].status[0].values}["dropped"])
@@ -374,3 +379,127 @@ def test_noise_is_tuned_live_keeping_the_estimate(rig, models):
     # geometry is another matter: a new platform tilt restarts the filter at the next marker pose
     assert rig.set_parameter(rig.probe, "platform_estimator", "model.platform.tilt_deg", 12.0).successful
     assert rig.node.ukf is None
+
+
+# -- failing safe: marker loss, stamps from another clock, absurd values, a lost filter -------------
+
+
+def values_of(diag):
+    return {kv.key: kv.value for kv in diag.status[0].values}
+
+
+
+
+def test_past_max_coast_s_platform_state_is_stamped_with_the_newest_marker_pose(rig, models):
+    """The estimate coasts through the marker loss before touchdown (0.5 s in paper.yaml), predicted
+    to the clock; longer, its stamp falls back to the newest marker pose's, so the controller's
+    stale check judges it by the marker behind it."""
+    t_marker, x_m = drive(rig, models, 1.0)
+    coast = rig.node.get_parameter("max_coast_s").value
+    assert coast == pytest.approx(1.5)
+    stamps = []
+    for k in range(1, 51):  # 2 s without a marker pose
+        rig.set_time(t_marker + 0.04 * k)
+        n = len(rig.states)
+        assert rig.spin_until(lambda: len(rig.states) > n)
+        stamps.append((rig.node.get_clock().now().nanoseconds * 1e-9, stamp_of(rig.states[-1].header)))
+    rig.spin_until(lambda: False, 0.02)
+    for now, s in stamps:
+        if now - t_marker <= coast - 0.05:
+            assert s >= now - 0.045  # predicted to (about) the clock
+        elif now - t_marker > coast + 0.05:
+            assert s == pytest.approx(t_marker, abs=1e-6), (now, s)
+    last_state, last_input = rig.states[-1], rig.inputs[-1]
+    assert stamp_of(last_state.header) == stamp_of(last_input.header) == pytest.approx(t_marker, abs=1e-6)
+    p = last_state.pose.pose.position  # the state just after that pose: the robot where it was then
+    assert np.linalg.norm(np.array([p.x, p.y, p.z]) - x_m[0:3]) < 0.1
+    rig.set_time(t_marker + 3.05)  # /diagnostics at 1 Hz of the node clock
+    assert rig.spin_until(lambda: rig.diagnostics and values_of(rig.diagnostics[-1])["platform_state"]
+                          == "held at the newest marker pose")
+    values = values_of(rig.diagnostics[-1])
+    assert float(values["marker_age_s"]) > coast and float(values["newest_marker_stamp_s"]) == pytest.approx(t_marker)
+    assert "held at the newest one" in rig.diagnostics[-1].status[0].message
+    # the marker back in view: fresh again
+    t, _ = drive(rig, models, 0.2, t_start=t_marker + 3.1, x_m=MobileRobotModel.step(x_m, U, 3.1))
+    rig.set_time(t + 0.04)
+    n = len(rig.states)
+    assert rig.spin_until(lambda: len(rig.states) > n and stamp_of(rig.states[-1].header) >= t + 0.04 - 1e-6)
+
+
+def test_a_stamp_far_ahead_is_dropped_at_once_and_the_node_keeps_publishing(rig, models):
+    import time
+
+    geometry, camera = models
+    t, x_m = drive(rig, models, 0.3)
+    params = rig.node.params
+    x_q = quad_pose(x_m, geometry, t)
+    rng = np.random.default_rng(2)
+    start = time.monotonic()
+    rig.send_quad(quad_msg(t + 1e5, x_q))
+    rig.send_marker(marker_msg(t + 1e5, *marker(camera, geometry, x_q, x_m, params, rng), params))
+    rig.send_marker(marker_msg(time.time(), *marker(camera, geometry, x_q, x_m, params, rng), params))
+    rig.send_range(range_msg(t + 1e5, 0.5))
+    assert time.monotonic() - start < 1.0
+    assert rig.node.rejected == {"quad_state.stamp": 1, "marker.stamp": 2, "range.stamp": 1}
+    assert rig.node.ukf.t <= t + 1e-9
+    rig.set_time(t + 0.04)
+    n = len(rig.states)
+    assert rig.spin_until(lambda: len(rig.states) > n, timeout_s=1.0)
+    assert time.monotonic() - start < 1.5
+
+
+def test_absurd_values_are_dropped_with_the_reason_and_the_node_goes_on(rig, models):
+    geometry, camera = models
+    t, x_m = drive(rig, models, 0.3)
+    params = rig.node.params
+    x_q = quad_pose(x_m, geometry, t)
+    rng = np.random.default_rng(3)
+
+    def quad(**change):
+        msg = quad_msg(t, x_q)
+        for path, value in change.items():
+            obj = msg
+            *parents, leaf = path.split("__")
+            for name in parents:
+                obj = getattr(obj, name)
+            setattr(obj, leaf, value)
+        return msg
+
+    def pose(position=None, orientation=None, cov=None):
+        msg = marker_msg(t, *marker(camera, geometry, x_q, x_m, params, rng), params)
+        if position is not None:
+            msg.pose.pose.position.x = position
+        if orientation is not None:
+            o = msg.pose.pose.orientation
+            o.x, o.y, o.z, o.w = orientation
+        if cov is not None:
+            msg.pose.covariance = cov
+        return msg
+
+    buffered = len(rig.node._quad)
+    for msg in (quad(pose__pose__orientation__x=1e200), quad(twist__twist__linear__x=1e300),
+                quad(twist__twist__angular__y=1e300), quad(pose__pose__position__z=1e5)):
+        rig.send_quad(msg)
+    bad_cov = list(np.diag([1e-4, 1e-4, 1e-4, -1e-3, 1e-3, 1e-3]).ravel())
+    for msg in (pose(orientation=(1e200, 0.0, 0.0, 1.0)), pose(position=1e5), pose(cov=bad_cov)):
+        rig.send_marker(msg)
+    rig.send_range(range_msg(t, 1e30, max_range=1e31))  # Range is float32: 1e300 would arrive as inf
+    assert rig.node.rejected == {"quad_state.quaternion": 1, "quad_state.range": 3, "marker.quaternion": 1,
+                                 "marker.range": 2, "range.invalid": 1}
+    assert len(rig.node._quad) == buffered and rig.node.ukf.accepted["marker"] == 9
+    t, _ = drive(rig, models, 0.2, t_start=t + DT, x_m=MobileRobotModel.step(x_m, U, DT))
+    assert rig.node.ukf.accepted["marker"] == 15 and rig.node.ukf.healthy and rig.node.resets == 0
+
+
+def test_a_non_finite_state_resets_from_the_next_marker_pose_and_says_so(rig, models):
+    t, x_m = drive(rig, models, 0.5)
+    rig.node.ukf.ukf.x[6] = math.nan  # forced: v gone non-finite
+    t, x_m = drive(rig, models, 0.2, t_start=t + DT, x_m=MobileRobotModel.step(x_m, U, DT))
+    assert rig.node.resets == 1 and "non-finite" in rig.node.last_reset_reason
+    ukf = rig.node.ukf
+    assert ukf is not None and ukf.finite  # started again from a marker pose
+    assert np.linalg.norm(ukf.robot_state()[0][0:3] - x_m[0:3]) < 0.1
+    rig.set_time(t + 1.1)
+    assert rig.spin_until(lambda: rig.diagnostics and values_of(rig.diagnostics[-1])["resets"] == "1")
+    assert "non-finite" in values_of(rig.diagnostics[-1])["last_reset_reason"]
+    assert all(math.isfinite(m.pose.pose.position.x) for m in rig.states)  # nothing non-finite went out

@@ -317,3 +317,158 @@ def test_noise_is_tuned_live_and_bad_values_refused(rig):
     assert rig.node.ukf.params.altitude_std_m == pytest.approx(0.025)
     res = rig.set_parameter(rig.probe, "quad_estimator", "ukf.sigma_points.alpha", 0.5)
     assert not res.successful and "read-only" in res.reason
+
+
+# -- failing safe: lost sensors, stamps from another clock, absurd values, a lost filter ------------
+
+
+def values_of(diag):
+    return {kv.key: kv.value for kv in diag.status[0].values}
+
+
+def hover_stream(rig, t0, duration, h=1.0):
+    """IMU at 100 Hz, altitude and velocity at 20 Hz, hovering level at height h; the last stamp."""
+    level = [0.0, 0.0, 0.0, 1.0]
+    t = t0
+    for k in range(round(duration / 0.01)):
+        t = t0 + 0.01 * k
+        rig.send(imu_msg(t, level, [0.0, 0.0, 0.0]))
+        if k % 5 == 0:
+            rig.send(range_msg(t, h))
+            rig.send(velocity_msg(t, [0.0, 0.0, 0.0]), "velocity")
+    return t
+
+
+def next_state(rig, timeout_s=3.0):
+    """Advance the clock 20 ms and wait for a quad_state stamped at the new clock (None: none came)."""
+    rig.clock(rig.now + 0.02)
+    n = len(rig.states)
+    return rig.states[-1] if rig.spin_until(lambda: len(rig.states) > n and odometry(rig.states[-1])[0]
+                                            >= rig.now - 1e-6, timeout_s) else None
+
+
+def test_sensors_that_stop_while_commands_go_on_age_quad_state(rig):
+    """The review's finding: IMU, altitude and velocity stopped, command_applied went on at 50 Hz,
+    and quad_state stayed 3-6 ms old while its height drifted from 1.0 to 2.0 m in 2 s. Commands
+    move the model, not the stamp: after max_prediction_s the state after the last measurement is
+    published at its stamp, and its age grows with the silence."""
+    t_stop = hover_stream(rig, T0, 1.0)
+    limit = rig.node.max_prediction
+    assert limit == pytest.approx(0.2)
+    rig.states.clear()
+    for k in range(1, 101):  # 2 s of commands alone, a climb, each a little different
+        rig.send(command_msg(t_stop + 0.02 * k, [0.5 + 0.001 * (k % 2), 0.0, 0.0, 0.0]), "command")
+    assert rig.node.ukf.t > t_stop + 1.9  # the model did move on
+    rig.clock(rig.now + 0.001)
+    rig.spin_until(lambda: False, 0.05)
+    stamps = [odometry(m)[0] for m in rig.states]
+    assert len(stamps) > 80
+    assert max(stamps) <= t_stop + limit + 1e-6  # never further than the prediction limit
+    held = [m for m in rig.states if odometry(m)[0] == pytest.approx(t_stop, abs=1e-9)]
+    assert len(held) > 80  # from t_stop + 0.2 on: the state just after the last IMU sample
+    t, y, _, _ = odometry(rig.states[-1])
+    assert rig.now - t == pytest.approx(2.0, abs=0.03)  # the age is the measurement's
+    assert y[2] == pytest.approx(1.0, abs=0.02)  # not the commands' dead reckoning
+    assert rig.spin_until(lambda: rig.diagnostics and "silent" in rig.diagnostics[-1].status[0].message)
+    status = rig.diagnostics[-1].status[0]
+    values = values_of(rig.diagnostics[-1])
+    assert status.level == status.WARN
+    for s in ("imu", "altitude", "velocity"):
+        assert f"{s} silent for" in status.message and float(values[f"silent_{s}_s"]) > 1.0
+    assert float(values["measurement_age_s"]) > 1.0 and values["quad_state"] == "held at the newest measurement"
+    assert float(values["newest_measurement_stamp_s"]) == pytest.approx(t_stop, abs=1e-6)
+    assert rig.spin_until(lambda: rig.warnings("no measurement fused for"))
+    # the sensors come back: fresh again, stamped at the clock
+    t_back = rig.now + 0.01
+    hover_stream(rig, t_back, 0.1)
+    msg = next_state(rig)
+    assert msg is not None and odometry(msg)[0] == pytest.approx(rig.now, abs=1e-6)
+
+
+def test_a_stamp_far_ahead_is_dropped_at_once_and_the_node_keeps_publishing(rig):
+    """+1e5 s (or the wall clock on sim time) made UKF 1 predict in ten million steps: 100 % CPU, no
+    output. It is refused at the door against the node's clock; the node answers within a second."""
+    import time
+
+    t = hover_stream(rig, T0, 0.2)
+    level = [0.0, 0.0, 0.0, 1.0]
+    # (one warning per stream every 5 s: the one behind the clock comes first on its stream)
+    for stream, msg in (("imu", imu_msg(t + 1e5, level, [0.0, 0.0, 0.0])),
+                        ("imu", imu_msg(time.time(), level, [0.0, 0.0, 0.0])),
+                        ("velocity", velocity_msg(t - 5.0, [0.0, 0.0, 0.0])),  # behind: beyond the window
+                        ("velocity", velocity_msg(t + 1e5, [0.0, 0.0, 0.0])),
+                        ("altitude", range_msg(t + 1e5, 1.0)),
+                        ("command", command_msg(t + 1e5, [0.0, 0.0, 0.0, 0.0]))):
+        before, start = rig.node.received[stream], time.monotonic()
+        rig.pubs[stream].publish(msg)
+        assert rig.spin_until(lambda: rig.node.received[stream] > before, timeout_s=1.0)
+        assert time.monotonic() - start < 1.0
+    assert rig.node.malformed["imu.stamp"] == 2 and rig.node.malformed["velocity.stamp"] == 2
+    assert rig.node.malformed["altitude.stamp"] == 1 and rig.node.malformed["command.stamp"] == 1
+    assert rig.node.ukf.t < t + 1.0
+    assert rig.spin_until(lambda: rig.warnings("ahead of the clock") and rig.warnings("behind the clock"))
+    # still fusing and publishing, within a second of wall time
+    start = time.monotonic()
+    hover_stream(rig, t + 0.01, 0.05)
+    msg = next_state(rig, timeout_s=1.0)
+    assert msg is not None and time.monotonic() - start < 1.0
+    assert odometry(msg)[0] == pytest.approx(rig.now, abs=1e-6)
+
+
+def test_absurd_values_are_dropped_with_the_reason_and_the_node_goes_on(rig):
+    t = hover_stream(rig, T0, 0.2)
+    level = [0.0, 0.0, 0.0, 1.0]
+    fused = rig.node.ukf.accepted["imu"]
+    t += 0.01
+    rig.send(imu_msg(t, [1e200, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0]))  # its norm overflowed to inf
+    rig.send(imu_msg(t, [0.0, 0.0, 0.0, 0.2], [0.0, 0.0, 0.0]))  # no rotation
+    rig.send(imu_msg(t, level, [1e300, 0.0, 0.0]))
+    rig.send(imu_msg(t, level, [0.0, 60.0, 0.0]))
+    assert rig.node.ukf.accepted["imu"] == fused
+    # an absurd specific force is fused without it, as a non-finite one
+    rig.send(imu_msg(t, level, [0.0, 0.0, 0.0], f=[1e300, 0.0, 9.81]))
+    assert rig.node.ukf.accepted["imu"] == fused + 1 and rig.node.malformed["imu.specific_force"] == 1
+    rig.send(velocity_msg(t, [1e300, 0.0, 0.0]), "velocity")
+    rig.send(command_msg(t, [1e300, 0.0, 0.0, 0.0]), "command")
+    rig.send(command_msg(t, [0.0, 0.0, 0.0, 1e3]), "command")
+    assert rig.node.malformed == {"imu.quaternion": 2, "imu.range": 2, "imu.specific_force": 1,
+                                  "velocity.range": 1, "command.range": 2}
+    assert rig.spin_until(lambda: rig.warnings("quaternion norm 1e+200 outside [0.5, 2]")
+                          and rig.warnings("angular velocity of 1e+300 rad/s beyond 50 rad/s")
+                          and rig.warnings("linear_acceleration of 1e+300 m/s^2 beyond 200")
+                          and rig.warnings("velocity of 1e+300 m/s beyond 50")
+                          and rig.warnings("zdot_des of 1e+300"))
+    hover_stream(rig, t + 0.01, 0.1)
+    msg = next_state(rig)
+    assert msg is not None and rig.node.ukf.healthy and np.all(np.isfinite(odometry(msg)[1]))
+    assert rig.node.resets == 0
+
+
+def test_a_non_finite_state_resets_from_the_next_measurement_and_says_so(rig):
+    t = hover_stream(rig, T0, 0.3)
+    xy = np.array([0.4, -0.2])
+    rig.node.ukf.ukf.x[0:2] = xy  # where the drone is, for the reset to keep
+    rig.node.ukf.ukf.x[3] = math.nan  # forced: a state gone non-finite
+    level = [0.0, 0.0, 0.0, 1.0]
+    rig.send(velocity_msg(t + 0.01, [0.0, 0.0, 0.0]), "velocity")
+    assert rig.node.ukf is None and rig.node.resets == 1
+    assert "non-finite" in rig.node.last_reset_reason
+    rig.send(imu_msg(t + 0.02, level, [0.0, 0.0, 0.0]))  # the next IMU sample starts it again
+    ukf = rig.node.ukf
+    assert ukf is not None and ukf.finite
+    np.testing.assert_allclose(ukf.state[0:2], xy, atol=1e-9)
+    assert ukf.state[2] == pytest.approx(1.0)  # the last altitude range
+    rig.diagnostics.clear()
+    rig.clock(rig.now + 1.0)
+    assert rig.spin_until(lambda: rig.diagnostics)
+    values = values_of(rig.diagnostics[-1])
+    assert values["resets"] == "1" and "non-finite" in values["last_reset_reason"]
+    assert "imu: " in values["accepted"]  # the counts of the filter before the reset are kept
+    # a filter that fell further behind its sensors than a prediction may go starts again too
+    rig.clock(t + 0.02 + 6.0)
+    rig.send(imu_msg(t + 6.02, level, [0.0, 0.0, 0.0]))
+    assert rig.node.resets == 2 and "silent that long" in rig.node.last_reset_reason
+    assert rig.node.malformed["imu.refused"] == 1
+    assert rig.node.ukf is not None and rig.node.ukf.t == pytest.approx(t + 6.02)
+    msg = next_state(rig)
+    assert msg is not None and np.all(np.isfinite(odometry(msg)[1]))

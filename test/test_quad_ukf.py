@@ -349,3 +349,33 @@ def test_a_measurement_just_before_the_start_is_fused_at_the_start(model_params,
     assert not ukf.update_altitude(1.0 - 2.0 * params.late_tolerance_s, 1.05)
     assert ukf.t == 1.01 and ukf.accepted["altitude"] == 1 and ukf.dropped == {"altitude.stale": 1}
     assert ukf.state[2] > 1.0
+
+
+def test_the_state_after_a_measurement_leaves_the_later_commands_out(model_params, params):
+    """quad_estimator publishes it, at the measurement's stamp, once the newest measurement is too old
+    to predict from: commands alone must not make an estimate look fresh (docs/design.md section 3)."""
+    model = QuadrotorModel.from_params(model_params)
+    x0 = model.hover_state((0.0, 0.0, 1.0))
+    R0, w0 = np.eye(3), np.zeros(3)
+    commanded, measured = QuadUKF(model, params, x0), QuadUKF(model, params, x0)
+    for f in (commanded, measured):
+        f.update_imu(0.01, R0, w0)
+    # the bridge's command acts 50 ms after it was sent: it takes the filter past the IMU
+    commanded.set_command(0.06, [0.5, 0.0, 0.1, 0.0])
+    commanded.set_command(0.14, [0.4, 0.0, 0.1, 0.0])
+    assert commanded.update_imu(0.02, R0, w0)  # late: fused before the commands, which are re-applied
+    measured.update_imu(0.02, R0, w0)
+    assert commanded.t == 0.14
+    at = commanded.state_after(0.02)
+    assert at.t == 0.02
+    np.testing.assert_allclose(at.x, measured.state, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(at.P, measured.covariance, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(at.extra["u_q"], np.zeros(4))  # the command in force then
+    # the output of that state, not of the commanded one
+    y, _ = commanded.transform(lambda s: s[:, 2:3], rows=True, at=at)
+    assert y[0] == pytest.approx(measured.state[2], abs=1e-9)
+    # with no event after it, the current state; beyond the history's reach, None
+    assert measured.state_after(0.02).t == 0.02
+    for t in np.arange(0.03, 1.0, 0.01):
+        commanded.update_imu(t, R0, w0)
+    assert commanded.state_after(0.02) is None

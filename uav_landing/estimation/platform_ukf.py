@@ -45,7 +45,8 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints
 from scipy.spatial.transform import Rotation
 
-from uav_landing.estimation.timed_ukf import TimedUKF, unscented_transform_rows
+from uav_landing.estimation.guards import MAX_PREDICTION_S
+from uav_landing.estimation.timed_ukf import FilterState, TimedUKF, unscented_transform_rows
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, MobileRobotModel, PlatformGeometry
 from uav_landing.models.mobile_robot import range_to_plane, range_to_platform
@@ -163,8 +164,10 @@ class PlatformUKF(TimedUKF):
     _replayed = ("P_q_position", "last_marker_t", "last_marker_d2", "_gated_since")
 
     def __init__(self, geometry: PlatformGeometry, camera: CameraModel, params: PlatformEstimatorParams,
-                 s0: Any, t0: float = 0.0, P0: Any = None, platform_size: Any = None):
-        """``platform_size`` [l, w] (m): without it, altimeter ranges are not fused."""
+                 s0: Any, t0: float = 0.0, P0: Any = None, platform_size: Any = None,
+                 max_prediction_s: float = MAX_PREDICTION_S):
+        """``platform_size`` [l, w] (m): without it, altimeter ranges are not fused. ``max_prediction_s``:
+        the longest prediction taken (:class:`~uav_landing.estimation.timed_ukf.TimedUKF`)."""
         self.geometry = geometry
         self.half_size = None if platform_size is None else np.asarray(platform_size, dtype=float) / 2.0
         self.camera = camera
@@ -173,7 +176,7 @@ class PlatformUKF(TimedUKF):
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
         super().__init__(lambda sigmas, dt: self._batch.process(sigmas, dt), s0, P0, t0,
                          self._process_noise(p), p.sigma_points, EULER_IDX, p.late_tolerance_s,
-                         p.replay_window_s)
+                         p.replay_window_s, max_prediction_s)
         self.retune(p)
         sp = p.sigma_points
         self._attitude_points = MerweScaledSigmaPoints(3, sp.alpha, sp.beta, sp.kappa)
@@ -367,19 +370,21 @@ class PlatformUKF(TimedUKF):
             return False
         return self._update(stream, np.array([float(range_m)]), R, lambda _sigmas: Z, rows=True)
 
-    def _world(self, g: Any, angles: tuple[int, ...], t: float | None) -> tuple[np.ndarray, np.ndarray]:
-        y, P = self.transform(g, angles, t, rows=True)
-        P[0:3, 0:3] += self.P_q_position
+    def _world(self, g: Any, angles: tuple[int, ...], t: float | None,
+               at: FilterState | None) -> tuple[np.ndarray, np.ndarray]:
+        y, P = self.transform(g, angles, t, rows=True, at=at)
+        P[0:3, 0:3] += self.P_q_position if at is None else at.extra["P_q_position"]
         return y, P
 
-    def robot_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """x_m = [P_m, V_m, euler_m, omega_mb] (12) and its covariance, world frame, at the filter's time or t."""
-        return self._world(self._batch.robot, (6, 7, 8), t)
+    def robot_state(self, t: float | None = None, at: FilterState | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """x_m = [P_m, V_m, euler_m, omega_mb] (12) and its covariance, world frame, at the filter's time or t
+        (or of the state ``at``, :meth:`state_after`)."""
+        return self._world(self._batch.robot, (6, 7, 8), t, at)
 
-    def platform_state(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def platform_state(self, t: float | None = None, at: FilterState | None = None) -> tuple[np.ndarray, np.ndarray]:
         """[P_p, euler_p (ZYX of R_p), V_p (world), omega_p (platform frame)] (12), covariance; as robot_state."""
-        return self._world(self._batch.platform, (3, 4, 5), t)
+        return self._world(self._batch.platform, (3, 4, 5), t, at)
 
-    def inputs(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """u_m = [v, omega] and its covariance, at the filter's time or t."""
-        return self.transform(lambda sigmas: sigmas[:, 6:8], (), t, rows=True)
+    def inputs(self, t: float | None = None, at: FilterState | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """u_m = [v, omega] and its covariance, at the filter's time or t (or of the state ``at``)."""
+        return self.transform(lambda sigmas: sigmas[:, 6:8], (), t, rows=True, at=at)

@@ -28,7 +28,9 @@ longer than that, the model drives the translation again, with its own process n
 
 P_q (x and y) is observed by nothing here: it is dead-reckoned, and its covariance grows.
 Time stamps (every measurement and command fused at its own, whatever the order they arrive in)
-and bad values follow :mod:`uav_landing.estimation.timed_ukf`.
+and bad values follow :mod:`uav_landing.estimation.timed_ukf`: a prediction is split into steps
+of ``max_step_s``, and one longer than ``max_prediction_s`` (5 s, 500 steps of 10 ms, 40 ms of
+CPU) is refused with a ValueError instead of looping (a stamp 1e5 s ahead was ten million steps).
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from uav_landing.estimation.timed_ukf import TimedUKF
+from uav_landing.estimation.guards import MAX_PREDICTION_S
+from uav_landing.estimation.timed_ukf import FilterState, TimedUKF
 from uav_landing.geometry import R_to_euler, euler_to_R
 from uav_landing.models import QuadrotorModel
 from uav_landing.ops import BufferedCall
@@ -56,7 +59,7 @@ class QuadUKF(TimedUKF):
     _replayed = ("u_q", "t_command", "_f", "_t_f", "_driven", "_gated_since")
 
     def __init__(self, model: QuadrotorModel, params: QuadEstimatorParams, x0: Any, t0: float = 0.0,
-                 P0: Any = None, u0: Any = None):
+                 P0: Any = None, u0: Any = None, max_prediction_s: float = MAX_PREDICTION_S):
         self.model = model
         self.params = params
         self.u_q = np.zeros(4) if u0 is None else np.array(u0, dtype=float)  # all-zero: the drone's hover
@@ -68,7 +71,7 @@ class QuadUKF(TimedUKF):
         p = params
         P0 = np.diag(np.asarray(p.initial_std) ** 2) if P0 is None else P0
         super().__init__(self._fx_batch, x0, P0, t0, self._process_noise(p), p.sigma_points, EULER_IDX,
-                         p.late_tolerance_s, p.replay_window_s)
+                         p.late_tolerance_s, p.replay_window_s, max_prediction_s)
         # The model's own step, built once in CasADi and mapped over the sigma points: the same
         # expressions as model.step on numpy, 15x faster than one call per point.
         x, u, h = ca.SX.sym("x", 12), ca.SX.sym("u", 4), ca.SX.sym("h")
@@ -117,11 +120,14 @@ class QuadUKF(TimedUKF):
         super()._predict(t)
 
     def transform(self, g: Any, angles: tuple[int, ...] = (), t: float | None = None,
-                  rows: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        self._drive_to(t)
-        return super().transform(g, angles, t, rows)
+                  rows: bool = False, at: FilterState | None = None) -> tuple[np.ndarray, np.ndarray]:
+        self._drive_to(None if at is not None else t)
+        return super().transform(g, angles, t, rows, at)
 
     def _fx_batch(self, sigmas: np.ndarray, dt: float) -> np.ndarray:
+        # the step count is bounded whoever calls: a long or non-finite dt is refused, never looped over
+        if not 0.0 <= dt <= self.max_prediction_s:
+            raise ValueError(f"a prediction over {dt:.6g} s is refused (at most {self.max_prediction_s:g} s)")
         n = max(1, math.ceil(dt / self.params.max_step_s - 1e-9))
         h = dt / n
         X = sigmas.T

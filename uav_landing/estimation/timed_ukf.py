@@ -27,7 +27,13 @@ stamp order (equal stamps in arrival order):
   and counted in ``dropped`` under ``"<stream>.stale"`` or ``"<stream>.nan"``, and one whose
   update fails numerically (a non-finite result, P no longer positive definite) is undone and
   counted as ``"<stream>.rejected"``; nothing raises, and the filter keeps predicting. There is
-  no innovation (chi-square) gate here: a finite outlier is fused;
+  no innovation (chi-square) gate here: a finite outlier is fused (the nodes refuse physically
+  impossible values before they get here: :mod:`uav_landing.estimation.guards`);
+- one stamped more than ``max_prediction_s`` after the filter's time raises ValueError before it
+  enters the history (the filter unchanged): no prediction is longer than that bound, so none
+  runs unbounded on a stamp from another clock (+1e5 s: ten million integration steps). The
+  nodes drop such a message and, where the stamp is good and the filter is what is behind (its
+  sensors were silent that long), start the filter again from the next measurement;
 - each event counts once in ``accepted`` and ``dropped`` (the nodes publish them): when a replay
   changes what became of a kept event (a range fused on arrival, dropped once the older marker
   pose is in), its count moves with it, so the counts are those of the stamp-order run;
@@ -36,17 +42,23 @@ stamp order (equal stamps in arrival order):
 
 A replay applies the parameters in force (a ``retune`` is not an event), and what is not an
 event (a caller setting ``ukf.x`` or an attribute directly) is undone by a replay from before it.
+
+:meth:`TimedUKF.state_after` gives the filter as it was just after the events up to a time (the
+newest measurement's, say, with the commands applied after it left out), for an output that must
+not claim a time only commands have reached.
 """
 
 from __future__ import annotations
 
 import bisect
 from collections import Counter
+from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
+from uav_landing.estimation.guards import MAX_PREDICTION_S
 from uav_landing.params import SigmaPointParams
 
 
@@ -117,6 +129,16 @@ def _copied(value: Any) -> Any:
     return value.copy() if isinstance(value, np.ndarray) else value
 
 
+@dataclass(frozen=True)
+class FilterState:
+    """The filter at one time: mean, covariance and the subclass's ``_replayed`` attributes (copies)."""
+
+    t: float
+    x: np.ndarray
+    P: np.ndarray
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
 class _Event:
     """One kept event: how to apply it again, the filter just before it, and what it counted."""
 
@@ -136,6 +158,9 @@ class TimedUKF:
     each event through :meth:`_event`, by a method that first brings the filter to the event's
     stamp (:meth:`_advance`); it names in ``_replayed`` the attributes its events change, and
     overrides :meth:`_predict` (not :meth:`predict`) to act on every step.
+
+    ``max_prediction_s``: the longest prediction taken, by an event or :meth:`transform`; a longer
+    one raises ValueError (module docstring).
     """
 
     _replayed: tuple[str, ...] = ()
@@ -143,7 +168,10 @@ class TimedUKF:
 
     def __init__(self, fx_batch: Callable[[np.ndarray, float], np.ndarray], x0: Any, P0: Any, t0: float,
                  q_density: Any, sigma: SigmaPointParams, angles: Sequence[int], late_tolerance_s: float,
-                 replay_window_s: float):
+                 replay_window_s: float, max_prediction_s: float = MAX_PREDICTION_S):
+        if not max_prediction_s > 0.0:
+            raise ValueError(f"max_prediction_s must be positive, got {max_prediction_s}")
+        self.max_prediction_s = float(max_prediction_s)
         n = len(x0)
         self.points = MerweScaledSigmaPoints(n, sigma.alpha, sigma.beta, sigma.kappa)
         self._angles = list(angles)
@@ -180,6 +208,45 @@ class TimedUKF:
     def covariance(self) -> np.ndarray:
         return self.ukf.P.copy()
 
+    @property
+    def finite(self) -> bool:
+        """Whether the state, its covariance and the clock are all finite (else the filter is lost:
+        the nodes start it again from their next measurement)."""
+        return bool(np.isfinite(self.t) and np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P)))
+
+    @property
+    def healthy(self) -> bool:
+        """:attr:`finite`, and the covariance positive definite (the next sigma points need it)."""
+        if not self.finite:
+            return False
+        try:
+            np.linalg.cholesky(self.ukf.P)
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
+    def _check_span(self, what: str, t: float) -> None:
+        """ValueError for a prediction from the filter's time to t longer than ``max_prediction_s``."""
+        if t - self.t > self.max_prediction_s:
+            raise ValueError(f"{what} at t = {t:.6g} s is {t - self.t:.6g} s after the filter's time "
+                             f"{self.t:.6g} s: predictions longer than {self.max_prediction_s:g} s are refused")
+
+    def state_after(self, t: float) -> FilterState | None:
+        """The filter just after its events stamped at or before t (those after t left out), or None
+        when the history no longer reaches back to t.
+
+        Its time is that of the last of those events (t itself when one is stamped t); the current
+        state when no kept event is stamped after t.
+        """
+        i = bisect.bisect_right(self._stamps, t)
+        if i == len(self._events):
+            return FilterState(self.t, self.ukf.x.copy(), self.ukf.P.copy(),
+                               {name: _copied(getattr(self, name)) for name in self._replayed})
+        x, P, _sigmas, t_before, extra = self._events[i].before
+        if i == 0 and t_before > t:
+            return None  # the events up to t have left the window, and later ones are in the state
+        return FilterState(t_before, x.copy(), P.copy(), {n: _copied(v) for n, v in zip(self._replayed, extra)})
+
     def predict(self, t: float) -> None:
         """Propagate the process model to time t (no-op if t is not after the filter's time).
 
@@ -193,6 +260,7 @@ class TimedUKF:
         """The process model to time t (no-op if t is not after the filter's time), outside the history."""
         if t <= self.t:
             return
+        self._check_span("a prediction", t)
         dt = t - self.t
         self.ukf.Q = np.diag(self._q * dt)
         self.ukf.predict(dt=dt, UT=unscented_transform_rows)
@@ -220,6 +288,7 @@ class TimedUKF:
             self.dropped[f"{stream}.nan"] += 1
             return False
         t = float(t)
+        self._check_span(f"a {stream} event", t)  # before it enters the history: the filter stays as it was
         i = bisect.bisect_right(self._stamps, t)  # after the kept events stamped at t: arrival order
         oldest = self._events[i].before[3] if i < len(self._events) else self.t
         # older than the window (by more than the tolerance), or before the state it would be
@@ -330,15 +399,21 @@ class TimedUKF:
         return True
 
     def transform(self, g: Callable[[np.ndarray], np.ndarray], angles: Sequence[int] = (),
-                  t: float | None = None, rows: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                  t: float | None = None, rows: bool = False,
+                  at: FilterState | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Mean and covariance of g(x) by the unscented transform, at the filter's time or predicted to a later t.
 
         Predicting here leaves the filter where it is: a caller can publish at its own clock
         and still fuse measurements stamped before it (a camera's latency). ``rows``: g takes
-        all sigma points at once, as in :meth:`_update`.
+        all sigma points at once, as in :meth:`_update`. ``at``: of that state instead
+        (:meth:`state_after`), as it is (t is ignored). A prediction longer than
+        ``max_prediction_s`` raises ValueError.
         """
         x, P = self.ukf.x, self.ukf.P
+        if at is not None:
+            x, P, t = at.x, at.P, None
         if t is not None and np.isfinite(t) and t > self.t:
+            self._check_span("an output", t)
             dt = t - self.t
             x, P = unscented_transform_rows(self.ukf.fx_batch(self.points.sigma_points(x, P), dt),
                                             self.points.Wm, self.points.Wc, np.diag(self._q * dt),

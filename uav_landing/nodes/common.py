@@ -33,6 +33,7 @@ from scipy.spatial.transform import Rotation
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from uav_landing.estimation.guards import unit_quaternion
 from uav_landing.params import ParamInfo, ParameterError, build, iter_params
 
 # Sensor topics: best effort and volatile, so a subscriber matches any publisher (docs/design.md 8);
@@ -462,11 +463,10 @@ def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def rotation_of(q: Any) -> np.ndarray | str:
-    """R of a geometry_msgs/Quaternion, normalised, or why it is unusable."""
-    v = np.array([q.x, q.y, q.z, q.w], dtype=float)
-    if not np.all(np.isfinite(v)):
-        return "non-finite quaternion"
-    n = np.linalg.norm(v)
-    if n < 1e-6:
-        return "zero-norm quaternion"
-    return Rotation.from_quat(v / n).as_matrix()
+    """R of a geometry_msgs/Quaternion, normalised, or why it is unusable: non-finite, zero norm,
+    or a norm outside [0.5, 2] (:func:`uav_landing.estimation.guards.unit_quaternion`, which
+    computes the norm without overflow: (1e200, 0, 0, 1) once normalised to zeros here)."""
+    v = unit_quaternion([q.x, q.y, q.z, q.w])
+    if isinstance(v, str):
+        return v
+    return Rotation.from_quat(v).as_matrix()

@@ -11,7 +11,12 @@
   newest sample matters): ``/uav_landing/quad_state`` (Odometry, pose in odom, twist in the
   body frame), ``/uav_landing/platform_state`` (Odometry: the robot's pose, twist linear.x = v,
   angular.z = omega), ``/uav_landing/platform_input`` (TwistStamped, u_m = [v, omega]).
-  Non-finite messages (or a zero-norm quaternion) are dropped with a throttled warning.
+  Dropped with a throttled warning and counted (``dropped`` on /diagnostics): non-finite fields,
+  a quaternion of zero norm or a norm outside [0.5, 2], a magnitude beyond any physical value
+  (positions over 1e4 m, velocities over 50 m/s, rates over 50 rad/s;
+  :mod:`uav_landing.estimation.guards`), a stamp that is not positive or more than
+  ``max_future_s`` ahead of the node clock. An old stamp is kept, and judged stale: it means
+  hover, and the estimators publish one on purpose when their measurements stop.
 - A node-clock timer of model.dt (use_sim_time honoured) runs the state machine
   IDLE -> (~/start) APPROACH -> LANDING (K_opt < K_max; after K_opt = 0 the last command flies
   on for mpc.horizon.touchdown_hold_s) -> COMPLETE (motors off), ~/abort -> ABORT,
@@ -33,8 +38,12 @@
   carries the drone to.
 - An estimate older than ``stale_timeout_s`` (header stamp vs node clock) or missing: hover, the
   reason in /diagnostics (and a throttled warning in flight); the state is kept, so the flight
-  resumes once the estimates are fresh again. ~/start is refused until all are fresh and the
-  platform estimate's std of v and omega (its twist covariance) are within
+  resumes once the estimates are fresh again. The stamps are the measurements' (docs/design.md
+  section 3, "Freshness"): quad_state's is never more than quad_estimator's ``max_prediction_s``
+  past its newest IMU, altitude or velocity sample, and falls back to that sample's stamp after,
+  so this check trips ``stale_timeout_s`` after the drone's sensors stop, commands or not;
+  platform_state's likewise after ``max_coast_s`` without a marker pose. ~/start is refused until
+  all are fresh and the platform estimate's std of v and omega (its twist covariance) are within
   ``start_max_input_std``.
 """
 
@@ -53,13 +62,14 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from uav_landing.control import TOUCHDOWN, ControlOutput
+from uav_landing.estimation.guards import first_reason, position_reason, rate_reason, speed_reason, stamp_reason
 from uav_landing.geometry import R_to_euler
 from uav_landing.models import MobileRobotModel, QuadrotorModel
 from uav_landing.nmpc import NmpcController
 from uav_landing.nmpc.scheduler import PeriodScheduler
-from uav_landing.nodes.common import (create_publisher, COMMAND_QOS, FLYING, SENSOR_QOS, declare_from_schema,
-                                      float_range, read_params, rotation_of, spin_node, stamp_s,
-                                      ThrottledWarner)
+from uav_landing.nodes.common import (create_publisher, ClockWait, COMMAND_QOS, FLYING, SENSOR_QOS,
+                                      declare_from_schema, float_range, read_params, rotation_of, spin_node,
+                                      stamp_s, ThrottledWarner)
 from uav_landing.nodes.rviz import LandingMarkers
 from uav_landing.params import InputBounds, LatencyParams, ModelParams, MpcParams, config_dir, read_ros_yaml
 
@@ -70,33 +80,35 @@ STREAMS = ("quad_state", "platform_state", "platform_input")
 MAX_EXTRAPOLATION_S = 0.1  # an estimate is predicted to the tick at most this far (older: as is)
 
 
-def _finite(*values) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
-def quad_state_of(msg: Odometry) -> np.ndarray | None:
-    """x_q = [P, V world, euler, body rates] of a quad_state Odometry, None if unusable."""
+def quad_state_of(msg: Odometry) -> np.ndarray | str:
+    """x_q = [P, V world, euler, body rates] of a quad_state Odometry, or why it is unusable."""
     p, tw = msg.pose.pose.position, msg.twist.twist
     R = rotation_of(msg.pose.pose.orientation)
     v_b = np.array([tw.linear.x, tw.linear.y, tw.linear.z])
     w = np.array([tw.angular.x, tw.angular.y, tw.angular.z])
-    if isinstance(R, str) or not _finite(p.x, p.y, p.z, *v_b, *w):
-        return None
+    problem = R if isinstance(R, str) else first_reason(position_reason([p.x, p.y, p.z]), speed_reason(v_b),
+                                                         rate_reason(w))
+    if problem is not None:
+        return problem
     return np.concatenate([[p.x, p.y, p.z], R @ v_b, R_to_euler(R), w])
 
 
-def platform_state_of(msg: Odometry) -> np.ndarray | None:
-    """x_m of a platform_state Odometry (twist linear.x = v, angular.z = omega), None if unusable."""
+def platform_state_of(msg: Odometry) -> np.ndarray | str:
+    """x_m of a platform_state Odometry (twist linear.x = v, angular.z = omega), or why it is unusable."""
     p, tw = msg.pose.pose.position, msg.twist.twist
     R = rotation_of(msg.pose.pose.orientation)
-    if isinstance(R, str) or not _finite(p.x, p.y, p.z, tw.linear.x, tw.angular.z):
-        return None
+    problem = R if isinstance(R, str) else first_reason(position_reason([p.x, p.y, p.z]),
+                                                         speed_reason(tw.linear.x, "v"),
+                                                         rate_reason(tw.angular.z, "omega"))
+    if problem is not None:
+        return problem
     return MobileRobotModel.state([p.x, p.y, p.z], R_to_euler(R), (tw.linear.x, tw.angular.z))
 
 
-def platform_input_of(msg: TwistStamped) -> np.ndarray | None:
+def platform_input_of(msg: TwistStamped) -> np.ndarray | str:
+    """u_m = [v, omega] of a platform_input, or why it is unusable."""
     u = np.array([msg.twist.linear.x, msg.twist.angular.z])
-    return u if _finite(*u) else None
+    return first_reason(speed_reason(u[0], "v"), rate_reason(u[1], "omega")) or u
 
 
 class NmpcControllerNode(Node):
@@ -116,8 +128,13 @@ class NmpcControllerNode(Node):
         self.mpc: MpcParams = declare_from_schema(self, MpcParams, "mpc.", yaml.get("mpc", {}), [
             "mpc.horizon.K_max", "mpc.horizon.K_init", "mpc.solver", "mpc.constraints"])
         self.declare_parameter("stale_timeout_s", 0.3, ParameterDescriptor(
-            description="[s] an estimate older than this (header stamp vs node clock) means hover",
+            description="[s] an estimate older than this (header stamp vs node clock) means hover; the "
+                        "estimators' stamps are their measurements' (docs/design.md section 3)",
             floating_point_range=[float_range(0.01, 10.0)]))
+        self.declare_parameter("max_future_s", 1.0, ParameterDescriptor(
+            description="[s] an estimate stamped further ahead of the node clock is dropped (stamps of "
+                        "another clock: the wall clock while the node runs on sim time)",
+            floating_point_range=[float_range(0.0, 60.0)]))
         self.declare_parameter("start_max_input_std", [0.07, 0.07], ParameterDescriptor(
             description="[m/s, rad/s] ~/start is refused until platform_state's std of v and omega "
                         "are at most these: a landing flown on an unsettled robot velocity coasts "
@@ -135,6 +152,7 @@ class NmpcControllerNode(Node):
         self.quad_model = QuadrotorModel.from_params(self.model)
         self.K_max = self.mpc.horizon.K_max
         self.warner = ThrottledWarner(self.get_logger().warning)
+        self.clock_wait = ClockWait(self)
         self.state = "IDLE"
         self.est: dict[str, tuple[float, np.ndarray]] = {}  # stream -> (stamp [s], value)
         self.dropped = {s: 0 for s in STREAMS}
@@ -172,16 +190,27 @@ class NmpcControllerNode(Node):
 
     # -- inputs ------------------------------------------------------------------------------
     def _on_estimate(self, stream: str, conv, msg) -> None:
-        value = conv(msg)
         t = stamp_s(msg.header.stamp)
-        if value is None or not math.isfinite(t):
+        # no limit behind: an old estimate is stale, which means hover
+        problem = stamp_reason(t, self.get_clock().now().nanoseconds * 1e-9,
+                               float(self.get_parameter("max_future_s").value))
+        if problem is not None:
+            # on sim time before the first /clock every stamp is ahead of a clock at 0: not malformed
+            if not self.clock_wait.waiting():
+                self.dropped[stream] += 1
+                self.warner.warn(f"stamp.{stream}", f"dropped a /uav_landing/{stream} message: {problem}")
+            return
+        value = conv(msg)
+        if isinstance(value, str):
             self.dropped[stream] += 1
-            self.warner.warn(f"nan.{stream}", f"dropped a non-finite /uav_landing/{stream} message")
+            self.warner.warn(f"invalid.{stream}", f"dropped a /uav_landing/{stream} message: {value}")
             return
         self.est[stream] = (t, value)
         if stream == "platform_state":
             c = msg.twist.covariance  # v is linear.x, omega angular.z (REP 103 twist order)
-            self.input_std = (math.sqrt(max(c[0], 0.0)), math.sqrt(max(c[35], 0.0)))
+            # a NaN or negative variance reads as unknown: ~/start waits
+            self.input_std = tuple(math.sqrt(v) if math.isfinite(v) and v >= 0.0 else math.inf
+                                   for v in (c[0], c[35]))
 
     def _ages(self) -> dict[str, float]:
         now = self.get_clock().now().nanoseconds * 1e-9

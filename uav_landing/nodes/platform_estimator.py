@@ -35,12 +35,23 @@ gating (stale / NaN / numerically rejected updates) live there.
   ``model.camera.*`` rebuilds the models and re-initialises at the next marker pose.
 - Outputs at ``publish_rate_hz`` on the node clock's now (``robot_state(now)`` / ``inputs(now)``,
   which predict without moving the filter): the robot keeps being published, with growing
-  covariance, through marker loss.
+  covariance, through marker loss, for at most ``max_coast_s`` after the newest fused marker pose
+  (the last half second before touchdown is flown blind, docs/design.md section 8). Past that,
+  platform_state and platform_input carry the state the filter had just after that marker pose,
+  at its stamp (``TimedUKF.state_after``), so their stamps' age is the marker's and the
+  controller's stale check trips (docs/design.md section 3, "Freshness"). Ranges move the
+  filter, but not this: they hold the height, not the robot's position along the ground.
 
-Malformed inputs (NaN / inf, a zero-norm quaternion, a zero stamp or one more than
-``max_future_s`` ahead of the clock) are dropped with a throttled warning and counted in
-/diagnostics, never raised; on sim time before the first /clock, when no stamp can be judged,
-such stamps are dropped quietly and not counted (:class:`uav_landing.nodes.common.ClockWait`).
+Malformed inputs are dropped with a throttled warning and counted in /diagnostics, never raised:
+NaN / inf (``nan``), a quaternion of zero norm or a norm outside [0.5, 2] (``quaternion``), a
+magnitude beyond any physical value or a negative or huge covariance (``range``;
+:mod:`uav_landing.estimation.guards`), a stamp that is not positive, more than ``max_future_s``
+ahead of the node clock or more than ``ukf.replay_window_s + ukf.late_tolerance_s + max_lag_s``
+behind it (``stamp``); on sim time before the first /clock, when no stamp can be judged, such
+stamps are dropped quietly and not counted (:class:`uav_landing.nodes.common.ClockWait`). What the
+filter refuses (a prediction longer than its bound: ValueError) is dropped as
+``<stream>.refused``; a filter whose state went non-finite, or that is that far behind a good
+stamp, is reset and starts again from the next marker pose (``resets``, ``last_reset_reason``).
 """
 
 from __future__ import annotations
@@ -57,6 +68,9 @@ from rclpy.time import Time
 from sensor_msgs.msg import Range
 
 from uav_landing.estimation import PlatformUKF
+from uav_landing.estimation.guards import (MAX_POSITION_M, MAX_PREDICTION_S, covariance_reason, first_reason,
+                                           position_reason, rate_reason, speed_reason, stamp_reason)
+from uav_landing.estimation.timed_ukf import FilterState
 from uav_landing.estimation.quad_history import QuadHistory
 from uav_landing.geometry import E_inv, R_to_euler, euler_to_R
 from uav_landing.models import CameraModel, PlatformGeometry
@@ -73,6 +87,7 @@ WORLD_FRAME = "odom"
 ROBOT_FRAME = "pioneer/base_link"
 QUAD_BUFFER = 50  # quad states kept for pairing: 0.5 s at 100 Hz
 _POSE = [0, 1, 2, 6, 7, 8]  # P and euler in x_q / x_m
+CORE_ERRORS = (ValueError, ArithmeticError, RuntimeError)  # what a filter call may raise (LinAlgError is a ValueError)
 
 
 def euler_from_world_rotvec(euler: np.ndarray) -> np.ndarray:
@@ -105,7 +120,18 @@ class PlatformEstimatorNode(Node):
                         "13 deg ramp (the ground's height below an odom x known to 1 m)",
             floating_point_range=[float_range(0.001, 100.0)]))
         d("max_future_s", 1.0, ParameterDescriptor(
-            description="[s] stamps further ahead of the node clock are malformed"))
+            description="[s] a message stamped further ahead of the node clock is dropped (stamps of another "
+                        "clock: the wall clock while the node runs on sim time)",
+            floating_point_range=[float_range(0.0, 60.0)]))
+        d("max_lag_s", 0.5, ParameterDescriptor(
+            description="[s] a message stamped more than ukf.replay_window_s + ukf.late_tolerance_s + this "
+                        "behind the node clock is dropped: older than any state the filter goes back to, or "
+                        "of another clock", floating_point_range=[float_range(0.0, 60.0)]))
+        d("max_coast_s", 1.5, ParameterDescriptor(
+            description="[s] the outputs are predicted at most this far past the newest fused marker pose "
+                        "(the blind approach before touchdown: about 0.5 s in paper.yaml); past it they carry "
+                        "the state just after that pose, at its stamp, so their age is the marker's",
+            floating_point_range=[float_range(0.0, MAX_PREDICTION_S)]))
         self.warner = ThrottledWarner(self.get_logger().warning)
         self.clock_wait = ClockWait(self)
         self.ukf: PlatformUKF | None = None
@@ -115,6 +141,14 @@ class PlatformEstimatorNode(Node):
         self.markers = 0
         self.rejected: dict[str, int] = {}  # by the node (malformed, no quad state), before the filter
         self._last_marker: Time | None = None
+        # freshness: the stamp of the newest fused marker pose, the filter just after it, and the
+        # outputs published from that state once it is older than max_coast_s
+        self._t_marker = -math.inf
+        self._marker_state: FilterState | None = None
+        self._held: tuple[Odometry, TwistStamped] | None = None
+        self.resets = 0
+        self.last_reset_reason = ""
+        self._retired: dict[str, int] = {}  # the dropped counts of the filters reset, for /diagnostics
 
         self.state_pub = create_publisher(self, Odometry, "uav_landing/platform_state", COMMAND_QOS)
         self.input_pub = create_publisher(self, TwistStamped, "uav_landing/platform_input", COMMAND_QOS)
@@ -148,7 +182,7 @@ class PlatformEstimatorNode(Node):
             # meaning change: start again from the next marker pose.
             if any(n.startswith((UKF_PREFIX, PLATFORM_PREFIX, CAMERA_PREFIX)) for n in names):
                 self._build_models()
-                self.ukf = None
+                self._discard()
                 self.get_logger().info("parameters changed: re-initialising at the next marker pose")
         elif any(n.startswith(UKF_PREFIX) for n in names):
             self._build_models()
@@ -161,14 +195,49 @@ class PlatformEstimatorNode(Node):
         self.rejected[key] = self.rejected.get(key, 0) + 1
         self.warner.warn(key, message)
 
+    def _discard(self) -> None:
+        """No filter: the next marker pose with a quad state starts one."""
+        if self.ukf is not None:
+            for k, n in self.ukf.dropped.items():
+                self._retired[f"filter.{k}"] = self._retired.get(f"filter.{k}", 0) + n
+        self.ukf = None
+        self._t_marker, self._marker_state, self._held = -math.inf, None, None
+
+    def _reset(self, reason: str) -> None:
+        self._discard()
+        self.resets += 1
+        self.last_reset_reason = reason
+        self.get_logger().error(f"filter reset ({self.resets} so far): {reason}; it starts again from the "
+                                f"next marker pose")
+
+    def _core(self, stream: str, t: float, call) -> bool:
+        """``call()`` on the filter: what it raises becomes a dropped message (``<stream>.refused``), a
+        filter too far behind a good stamp or gone non-finite is reset. True when fused."""
+        ukf = self.ukf
+        try:
+            ok = bool(call())
+        except CORE_ERRORS as exc:
+            ok = False
+            self._reject(f"{stream}.refused", f"the filter refused a {stream} at {t:.3f}: {exc}")
+            if self.ukf is ukf and ukf is not None and t - ukf.t > ukf.max_prediction_s:
+                self._reset(f"a {stream} {t - ukf.t:.2f} s after the filter's time: {exc}")
+                return False
+            if self.ukf is ukf and ukf is not None and not ukf.healthy:
+                self._reset(("the state went non-finite" if not ukf.finite else "the covariance is no longer "
+                             f"positive definite") + f" (at a {stream} stamped {t:.3f} s: {exc})")
+                return False
+        if self.ukf is not None and not self.ukf.finite:
+            self._reset(f"the state went non-finite (at a {stream} stamped {t:.3f} s)")
+            return False
+        return ok
+
     def _stamp_ok(self, t: float, stream: str, what: str) -> bool:
         """Whether stamp t can be used; if not, the drop is counted and warned as ``<stream>.stamp``."""
         now = self.get_clock().now().nanoseconds * 1e-9
-        if not math.isfinite(t) or t <= 0.0:
-            problem = f"zero or invalid stamp {t}"
-        elif t > now + float(self.get_parameter("max_future_s").value):
-            problem = f"stamp {t:.3f} is {t - now:.3f} s ahead of the clock"
-        else:
+        behind = self.params.replay_window_s + self.params.late_tolerance_s + float(
+            self.get_parameter("max_lag_s").value)
+        problem = stamp_reason(t, now, float(self.get_parameter("max_future_s").value), behind)
+        if problem is None:
             return True
         # On sim time before /clock runs every stamp is zero or ahead of a clock at 0: nothing is
         # wrong with the input yet.
@@ -185,10 +254,21 @@ class PlatformEstimatorNode(Node):
         if isinstance(R, str):
             self._reject("quad_state.quaternion", f"dropped a quad state: {R}")
             return
+        if not all(math.isfinite(a) for a in (p.x, p.y, p.z, v.x, v.y, v.z, w.x, w.y, w.z)):
+            self._reject("quad_state.nan", "dropped a quad state with a NaN or infinite field")
+            return
+        C = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
+        problem = first_reason(position_reason([p.x, p.y, p.z]), speed_reason([v.x, v.y, v.z]),
+                               rate_reason([w.x, w.y, w.z]), covariance_reason(C, "pose covariance"))
+        if problem is not None:
+            if problem.startswith("non-finite"):
+                self._reject("quad_state.nan", "dropped a quad state with a NaN or infinite field")
+            else:
+                self._reject("quad_state.range", f"dropped a quad state: {problem}")
+            return
         euler = R_to_euler(R)
         # x_q = [P, V (world), euler, omega (body)]; the Odometry twist is in the body frame.
         x_q = np.concatenate([[p.x, p.y, p.z], R @ np.array([v.x, v.y, v.z]), euler, [w.x, w.y, w.z]])
-        C = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)
         T = np.eye(6)
         T[3:, 3:] = euler_from_world_rotvec(euler)
         P_q = np.zeros((12, 12))
@@ -232,6 +312,10 @@ class PlatformEstimatorNode(Node):
         if not np.all(np.isfinite(P_pc)) or (cov is not None and not np.all(np.isfinite(cov))):
             self._reject("marker.nan", "dropped a marker pose with a NaN or infinite field")
             return
+        problem = first_reason(position_reason(P_pc), None if cov is None else covariance_reason(cov))
+        if problem is not None:
+            self._reject("marker.range", f"dropped a marker pose: {problem}")
+            return
         R_marker = None
         if cov is not None and np.all(np.diag(cov) > 0.0):
             # The detector's rotation error is a left perturbation in the optical frame; the filter
@@ -250,9 +334,12 @@ class PlatformEstimatorNode(Node):
                                    platform_size=self.platform_size)
             self.ukf.P_q_position = P_q[0:3, 0:3].copy()
             self.get_logger().info(f"initialised from a marker pose at {t:.3f}: robot at {np.round(P_m, 3).tolist()}")
-        if self.ukf.update_marker(t, P_pc, R_cp, x_q, P_q, R_marker):
+        ukf = self.ukf
+        if self._core("marker", t, lambda: ukf.update_marker(t, P_pc, R_cp, x_q, P_q, R_marker)):
             self._last_marker = self.get_clock().now()
-        else:
+            if t >= self._t_marker:
+                self._t_marker, self._marker_state, self._held = t, self.ukf.state_after(t), None
+        elif self.ukf is not None:
             reasons = ", ".join(f"{k}: {n}" for k, n in sorted(self.ukf.dropped.items()))
             self.warner.warn("marker.filter", f"the filter dropped a marker pose at {t:.3f} (so far {reasons})")
 
@@ -262,7 +349,7 @@ class PlatformEstimatorNode(Node):
         if not self._stamp_ok(t, "range", "an altitude range"):
             return
         r = msg.range
-        if not math.isfinite(r) or r < 0.0 or (msg.max_range > 0.0 and r > msg.max_range):
+        if not math.isfinite(r) or r < 0.0 or r > MAX_POSITION_M or (msg.max_range > 0.0 and r > msg.max_range):
             # +inf is REP 117's "no return": nothing to fuse, but not malformed either
             if not (r == math.inf):
                 self._reject("range.invalid", f"dropped an altitude range of {r}")
@@ -272,20 +359,51 @@ class PlatformEstimatorNode(Node):
         quad = self._quad_at(t, "range")
         if quad is None:
             return
-        self.ukf.update_range(t, r, quad[0])
+        ukf = self.ukf
+        self._core("range", t, lambda: ukf.update_range(t, r, quad[0]))
 
     # -- outputs ----------------------------------------------------------------------------
 
     def _publish(self) -> None:
-        if self.ukf is None:
+        ukf = self.ukf
+        if ukf is None:
             return
         now = self.get_clock().now()
         t = now.nanoseconds * 1e-9
-        x_m, P_x = self.ukf.robot_state(t)
-        u, P_u = self.ukf.inputs(t)
+        age = t - self._t_marker
+        try:
+            if age <= float(self.get_parameter("max_coast_s").value):
+                msgs = self._outputs(now.to_msg(), *ukf.robot_state(t), *ukf.inputs(t))
+            else:
+                self.warner.warn("coast", f"no marker pose fused for {age:.2f} s: platform_state holds the state "
+                                          f"at the newest one, stamped {self._t_marker:.3f} s")
+                if self._held is None and self._marker_state is not None:
+                    at = self._marker_state
+                    stamp = Time(nanoseconds=int(round(at.t * 1e9))).to_msg()
+                    self._held = self._outputs(stamp, *ukf.robot_state(at=at), *ukf.inputs(at=at))
+                msgs = self._held
+        except CORE_ERRORS as exc:
+            if not ukf.healthy:
+                self._reset(("the state went non-finite" if not ukf.finite else "the covariance is no longer "
+                             "positive definite") + f" (publishing: {exc})")
+            else:
+                self.warner.warn("publish", f"platform_state not published: {exc}")
+            return
+        if msgs is None:
+            return
+        if not all(math.isfinite(v) for v in (msgs[0].pose.pose.position.x, msgs[0].pose.pose.position.y,
+                                              msgs[0].pose.pose.position.z, msgs[1].twist.linear.x,
+                                              msgs[1].twist.angular.z)):
+            return self._reset("the published state went non-finite")
+        self.state_pub.publish(msgs[0])
+        self.input_pub.publish(msgs[1])
+
+    def _outputs(self, stamp, x_m: np.ndarray, P_x: np.ndarray, u: np.ndarray,
+                 P_u: np.ndarray) -> tuple[Odometry, TwistStamped]:
+        """platform_state and platform_input of the robot state x_m and inputs u (with covariances), at ``stamp``."""
         R_m = euler_to_R(x_m[6:9])
         odom = Odometry()
-        odom.header.stamp = now.to_msg()
+        odom.header.stamp = stamp
         odom.header.frame_id = WORLD_FRAME
         odom.child_frame_id = ROBOT_FRAME
         pp = odom.pose.pose
@@ -300,12 +418,11 @@ class PlatformEstimatorNode(Node):
         C = np.zeros((6, 6))
         C[np.ix_([0, 5], [0, 5])] = P_u
         odom.twist.covariance = [float(v) for v in C.ravel()]
-        self.state_pub.publish(odom)
         cmd = TwistStamped()
         cmd.header.stamp = odom.header.stamp
         cmd.header.frame_id = ROBOT_FRAME
         cmd.twist.linear.x, cmd.twist.angular.z = float(u[0]), float(u[1])
-        self.input_pub.publish(cmd)
+        return odom, cmd
 
     def _diagnose(self) -> None:
         age = (math.nan if self._last_marker is None
@@ -315,9 +432,17 @@ class PlatformEstimatorNode(Node):
         status.level = DiagnosticStatus.OK if ok else DiagnosticStatus.WARN
         status.message = ("ok" if ok else "not initialised (no marker pose with a quad state yet)"
                           if self.ukf is None else "coasting: no recent marker pose")
-        dropped = dict(self.rejected)
+        if self.ukf is None and self.resets:
+            status.message += f"; reset: {self.last_reset_reason}"
+        elif not ok and self.ukf is not None and not age <= float(self.get_parameter("max_coast_s").value):
+            status.message += f" for {age:.2f} s: platform_state held at the newest one"
+        dropped = {**self.rejected, **self._retired}
         if self.ukf is not None:
-            dropped.update({f"filter.{k}": n for k, n in self.ukf.dropped.items()})
+            for k, n in self.ukf.dropped.items():
+                dropped[f"filter.{k}"] = dropped.get(f"filter.{k}", 0) + n
+        now_s = self.get_clock().now().nanoseconds * 1e-9
+        marker_age = now_s - self._t_marker
+        coast = float(self.get_parameter("max_coast_s").value)
         status.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("initialised", self.ukf is not None), ("markers_received", self.markers),
             ("markers_accepted", 0 if self.ukf is None else self.ukf.accepted["marker"]),
@@ -326,6 +451,12 @@ class PlatformEstimatorNode(Node):
             ("ground_ranges_fused", 0 if self.ukf is None else self.ukf.accepted["range_ground"]),
             ("dropped", ", ".join(f"{k}: {n}" for k, n in sorted(dropped.items()))),
             ("last_marker_age_s", f"{age:.3f}"),
+            # the freshness platform_state's stamp stands for (docs/design.md section 3)
+            ("marker_age_s", f"{marker_age:.3f}" if self.ukf is not None else "nan"),
+            ("newest_marker_stamp_s", f"{self._t_marker:.6f}" if self.ukf is not None else "nan"),
+            ("platform_state", "none" if self.ukf is None else "predicted to now" if marker_age <= coast
+             else "held at the newest marker pose"),
+            ("resets", self.resets), ("last_reset_reason", self.last_reset_reason),
             # against ukf.marker_gate_chi2: how close to the gate the poses come
             ("last_marker_d2", f"{math.nan if self.ukf is None else self.ukf.last_marker_d2:.2f}"),
             ("quad_states_buffered", len(self._quad)))]
