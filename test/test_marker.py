@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from test_render import R_FRONTAL, hover, paper_pose, place, scenes, truth_px
-from uav_landing.geometry import axis_angle_to_R, rot_z, rotation_angle
+from uav_landing.geometry import axis_angle_to_R, rot_x, rot_y, rot_z, rotation_angle
 from uav_landing.models import CameraModel
 from uav_landing.perception import DetectorSettings, MarkerDetector, image_from_buffer
-from uav_landing.perception.marker import R_PM, ippe_square_points, so3_left_jacobian
+from uav_landing.perception.marker import R_PM, CpuBudget, ippe_square_points, so3_left_jacobian
 from uav_landing.sim.render import NOMINAL_BLUR_PX, NOMINAL_NOISE_STD, render_camera_image
 
 NOMINAL = {"noise_std": NOMINAL_NOISE_STD, "blur_px": NOMINAL_BLUR_PX}
@@ -374,3 +374,140 @@ BAD_BUFFERS = {
 def test_image_from_buffer_refuses_with_a_reason(case):
     image, reason = image_from_buffer(*BAD_BUFFERS[case])
     assert image is None and isinstance(reason, str) and reason
+
+
+# -- bounded perception: the CPU budget and the scaled whole-frame search ---------------------------
+
+
+def fake_stream(budget, costs, rate_hz=30.0, t0=100.0):
+    """Frames at rate_hz, each costing costs[k] CPU seconds when worked on: which were admitted."""
+    admitted = []
+    for k, cost in enumerate(costs):
+        ok = budget.admit(t0 + k / rate_hz)
+        admitted.append(ok)
+        if ok:
+            budget.charge(cost)
+    return np.array(admitted)
+
+
+def test_cpu_budget_never_skips_a_frame_that_costs_less_than_it_allows():
+    """0.4 of a core at 30 Hz allows 13.3 ms a frame: 13 ms frames, or an expensive frame now
+    and then among cheap ones (a whole-frame search every 10th), all go through."""
+    assert fake_stream(CpuBudget(0.4, now=100.0), [0.013] * 900).all()  # 30 s
+    costs = [0.100 if k % 10 == 0 else 0.002 for k in range(900)]  # mean 11.8 ms
+    budget = CpuBudget(0.4, now=100.0)
+    assert fake_stream(budget, costs).all()
+    assert budget.skipped == 0 and budget.admitted == 900
+    assert budget.charged_s == pytest.approx(sum(costs))
+
+
+@pytest.mark.parametrize("cost_s", [0.02, 0.05, 0.2])
+def test_cpu_budget_skips_frames_that_cost_more_than_it_allows(cost_s):
+    """Frames of 20, 50 or 200 ms at 30 Hz against 0.4 of a core: the share worked on is
+    0.4 / (30 cost), the CPU charged over any stretch within the budget plus its burst and one
+    frame, and the skips spread out (no long gap once the burst is spent)."""
+    budget = CpuBudget(0.4, burst_s=0.5, now=100.0)
+    n, rate = 1800, 30.0  # 60 s
+    admitted = fake_stream(budget, [cost_s] * n, rate)
+    assert budget.skipped == int((~admitted).sum()) > 0
+    assert admitted.mean() == pytest.approx(0.4 / (rate * cost_s), rel=0.05)
+    charged = np.cumsum(admitted * cost_s)
+    for w in (30, 300, 900):  # every window of 1, 10 and 30 s
+        window_s = w / rate
+        worst = np.max(charged[w:] - charged[:-w])
+        assert worst <= 0.4 * (window_s + budget.burst_s) + cost_s + 1e-9, (w, worst)
+    gaps = np.diff(np.flatnonzero(admitted[90:]))  # after the first 3 s
+    assert gaps.max() <= math.ceil(rate * cost_s / 0.4) + 1
+
+
+def test_cpu_budget_update_charges_what_was_spent_since_the_previous_call():
+    """The process scope: all the CPU spent since the previous frame is charged with the refill
+    over the same interval, here 0.1 of a core that skipping cannot save (the stream's
+    reception) and 30 ms for each frame worked on. The whole stays within the budget and the
+    frames get what the overhead leaves; a long wait whose CPU stayed within the budget leaves
+    the bucket full (not in debt), and never fuller than its burst."""
+    budget = CpuBudget(0.4, burst_s=0.5, now=0.0)
+    budget.update(10.0, 0.5)  # a long wait at 5 % of a core: the bucket stays full, no debt
+    assert budget.level == pytest.approx(0.2) and budget.admit(10.0)
+    budget.update(10.1, 0.1)  # a tenth of a second at a whole core: 0.06 s net out of the bucket
+    assert budget.level == pytest.approx(0.2 + 0.04 - 0.1)
+    budget.update(10.1, 0.3)  # spent at once (a long frame's cost): debt, the next frame is skipped
+    assert budget.level == pytest.approx(-0.16) and not budget.admit(10.1)
+    budget.update(11.0)
+    assert budget.level == pytest.approx(0.2)
+    budget.admitted = budget.skipped = 0
+    spent, pending = 0.0, 0.0
+    for k in range(1, 901):  # 30 s at 30 Hz
+        t = 11.0 + k / 30.0
+        pending += 0.1 / 30.0
+        budget.update(t, pending)
+        spent, pending = spent + pending, 0.0
+        if budget.admit(t):
+            pending += 0.03
+    assert spent <= 0.4 * (30.0 + 0.5) + 0.03
+    assert budget.charged_s == pytest.approx(spent + 0.9)
+    assert budget.admitted / 900 == pytest.approx((0.4 - 0.1) / (30 * 0.03), rel=0.05)
+    budget.set_fraction(0.1)  # a lower budget cuts the bucket to its new burst at once
+    assert budget.level <= 0.05 and budget.capacity == pytest.approx(0.05)
+    for bad in (0.0, -0.4, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            budget.set_fraction(bad)
+    with pytest.raises(ValueError):
+        CpuBudget(0.4, burst_s=0.0)
+
+
+def paper_range_scenes(cam, range_m):
+    """The paper's pose, frontal and 52 deg oblique, range_m from the camera (test_render's scenes, farther)."""
+    x_q = hover()
+    oblique = range_m * np.array([0.3, 0.45, 1.9]) / np.linalg.norm([0.3, 0.45, 1.9])
+    return {"paper": paper_pose(range_m),
+            "frontal": (x_q, *place(cam, x_q, [0.0, 0.3, range_m], R_FRONTAL)),
+            "oblique": (x_q, *place(cam, x_q, oblique, R_FRONTAL @ rot_x(0.5) @ rot_y(-0.4)))}
+
+
+@pytest.mark.parametrize("range_m", [1.5, 2.0, 3.0])
+def test_scaled_search_detects_the_marker_at_the_papers_distances(model_params, cam, platform, range_m):
+    """The whole frame searched in the half-size image, then the marker found again at full
+    resolution: every noisy render at 1.5-3 m (the paper flies within 2 m) is detected from the
+    scaled image alone, with the corners of a full-resolution whole-frame search."""
+    for name, scene in paper_range_scenes(cam, range_m).items():
+        rng = np.random.default_rng(4)
+        for _ in range(3):
+            img = render_camera_image(*scene, platform, cam, rng=rng, **NOMINAL)
+            scaled = MarkerDetector.from_camera(platform.marker, model_params.camera)  # no window: whole frames
+            full = MarkerDetector.from_camera(platform.marker, model_params.camera, DetectorSettings(search_scale=1.0))
+            a, b = scaled.detect(img), full.detect(img)
+            assert a is not None and b is not None, (name, range_m, scaled.last_miss, full.last_miss)
+            assert (scaled.scaled, scaled.full_resolution) == (1, 0)
+            assert np.max(np.abs(a.corners_px - b.corners_px)) < 0.01
+            np.testing.assert_allclose(a.position, b.position, atol=1e-5)
+            np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-3, atol=1e-4 * np.abs(b.covariance).max())
+
+
+def test_a_marker_too_small_for_the_scaled_image_is_still_acquired_and_tracked(model_params, cam, platform):
+    """At 4 m in the paper's pose the half-size image loses the marker: the first miss of the
+    scaled search is searched at full resolution too, and then the window tracks it (its
+    whole-frame checks fall back to full resolution after a frame with the marker)."""
+    scene = paper_pose(4.0)
+    det = MarkerDetector.from_camera(platform.marker, model_params.camera)
+    rng = np.random.default_rng(2)
+    found = [det.detect(render_camera_image(*scene, platform, cam, rng=rng, **NOMINAL)) is not None
+             for _ in range(12)]
+    assert all(found), det.last_miss
+    assert det.windowed >= 9 and det.full_resolution >= 1
+
+
+def test_noise_is_searched_at_full_resolution_once_in_ten_frames(model_params):
+    """Random pixels (no marker, many candidates): the scaled search every frame, full resolution
+    on the first miss and every full_resolution_every-th after; the wrong id is still named."""
+    det = MarkerDetector.from_camera(model_params.platform.marker, model_params.camera)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        assert det.detect(rng.integers(0, 256, (360, 640, 3), dtype=np.uint8)) is None
+        assert det.last_rejection is None and "not found" in det.last_miss
+    assert (det.scaled, det.full_resolution) == (30, 3)
+    every = MarkerDetector.from_camera(model_params.platform.marker, model_params.camera,
+                                       DetectorSettings(full_resolution_every=1))
+    for _ in range(3):
+        every.detect(rng.integers(0, 256, (360, 640, 3), dtype=np.uint8))
+    assert (every.scaled, every.full_resolution) == (3, 3)

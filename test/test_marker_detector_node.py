@@ -1,6 +1,7 @@
 """marker_detector in-process: a rendered frame in, the platform's pose out; bad frames dropped quietly."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from rcl_interfaces.msg import Log
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image
 
@@ -17,8 +19,9 @@ from test_render import scenes
 from uav_landing.geometry import rot_x, rot_y, rot_z, rotation_angle
 from uav_landing.models import CameraModel
 from uav_landing.nodes.common import COMMAND_QOS, SENSOR_QOS
-from uav_landing.nodes.marker_detector import (MarkerDetectorNode, camera_info_intrinsics, quaternion_xyzw,
-                                               rejection_key)
+import uav_landing.nodes.marker_detector as marker_detector
+from uav_landing.nodes.marker_detector import (STALE_RESTART_FRAMES, MarkerDetectorNode, camera_info_intrinsics,
+                                               quaternion_xyzw, rejection_key)
 from uav_landing.sim.render import render_camera_image
 
 FRAME = "ardrone_base_frontcam"
@@ -59,8 +62,8 @@ def camera_info_msg(camera, k=None):
 class Rig(ProbeRig):
     """The detector and a probe node that plays the camera driver and the estimator."""
 
-    def __init__(self, context, overrides=()):
-        self.node = MarkerDetectorNode(context=context, parameter_overrides=list(overrides))
+    def __init__(self, context, overrides=(), **node_kwargs):
+        self.node = MarkerDetectorNode(context=context, parameter_overrides=list(overrides), **node_kwargs)
         self.probe = Node("marker_probe", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -89,6 +92,15 @@ class Rig(ProbeRig):
         assert self.spin_until(lambda: self.node.frames > before)
         self.spin_until(lambda: False, 0.05)  # let anything it published arrive
 
+    def diagnostics_after(self, frames):
+        """The values of the first /diagnostics published once the node had taken ``frames`` frames."""
+        self.diagnostics.clear()
+        assert self.spin_until(lambda: any(
+            int({kv.key: kv.value for kv in d.status[0].values}["frames_received"]) >= frames
+            for d in self.diagnostics), 2.5)
+        d = next(d for d in self.diagnostics
+                 if int({kv.key: kv.value for kv in d.status[0].values}["frames_received"]) >= frames)
+        return d.status[0], {kv.key: kv.value for kv in d.status[0].values}
 
 
 @pytest.fixture
@@ -206,3 +218,142 @@ def test_camera_info_wins_over_the_parameters(rig, scene, model_params):
     assert rig.spin_until(lambda: rig.node._camera_info is not None)
     rig.send(image_msg(scene[0]))
     assert not rig.poses and rig.node.rejections == {"image_size": 1}
+
+
+# -- bounded perception -------------------------------------------------------------------------------
+
+
+def stamp_of(msg):
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def test_the_image_subscription_keeps_one_frame_best_effort(rig):
+    (sub,) = [s for s in rig.node.subscriptions if s.topic_name == "/ardrone/front/image_raw"]
+    q = sub.qos_profile
+    assert (q.depth, q.history, q.reliability) == (1, HistoryPolicy.KEEP_LAST, ReliabilityPolicy.BEST_EFFORT)
+
+
+def test_frames_that_arrive_while_it_is_busy_leave_only_the_newest(rig, scene):
+    """Three frames arrive while the node is not spinning (as while it works on one): it takes
+    one, the newest."""
+    img = scene[0]
+    before = rig.node.frames
+    for stamp in (20.0, 20.1, 20.2):
+        rig.image_pub.publish(image_msg(img, stamp_s=stamp))
+    time.sleep(0.3)  # delivered into the node's one-deep queue while it does not spin
+    assert rig.spin_until(lambda: rig.poses)
+    rig.spin_until(lambda: False, 0.3)
+    assert rig.node.frames == before + 1
+    assert len(rig.poses) == 1 and stamp_of(rig.poses[0]) == pytest.approx(20.2)
+
+
+def test_a_frame_older_than_the_newest_is_skipped(rig, scene):
+    img = scene[0]
+    rig.send(image_msg(img, stamp_s=13.0))
+    rig.send(image_msg(img, stamp_s=12.9))  # older: skipped, no pose
+    assert rig.node.skipped_stale == 1 and len(rig.poses) == 1
+    rig.send(image_msg(img, stamp_s=13.0))  # the newest's own stamp, and unstamped frames, are not stale
+    rig.send(image_msg(img, stamp_s=0.0))
+    assert rig.node.skipped_stale == 1 and len(rig.poses) == 3
+    # stamps that went back for good (a restarted simulation, a looped bag) are followed
+    for k in range(STALE_RESTART_FRAMES):
+        rig.send(image_msg(img, stamp_s=1.0 + 0.1 * k))
+    assert rig.node.skipped_stale == 1 + STALE_RESTART_FRAMES - 1
+    assert stamp_of(rig.poses[-1]) == pytest.approx(1.0 + 0.1 * (STALE_RESTART_FRAMES - 1))
+    rig.send(image_msg(img, stamp_s=1.25))
+    assert stamp_of(rig.poses[-1]) == pytest.approx(1.25) and rig.node.skipped_budget == 0
+    status, values = rig.diagnostics_after(rig.node.frames)
+    assert values["skipped_stale"] == str(STALE_RESTART_FRAMES) and values["skipped_budget"] == "0"
+    assert values["frames_received"] == str(4 + STALE_RESTART_FRAMES + 1)
+
+
+class FakeCpu:
+    """``time`` as marker_detector sees it, with ``extra`` CPU seconds on its thread clock."""
+
+    monotonic = staticmethod(time.monotonic)
+    perf_counter = staticmethod(time.perf_counter)
+    process_time = staticmethod(time.process_time)
+
+    def __init__(self):
+        self.extra = 0.0
+
+    def thread_time(self):
+        return time.thread_time() + self.extra
+
+
+def costly(rig, monkeypatch, cost_s):
+    """Every detection of the rig's node costs ``cost_s`` more CPU on the node's clock."""
+    fake = FakeCpu()
+    monkeypatch.setattr(marker_detector, "time", fake)
+    detect = rig.node.detector.detect
+
+    def slow(image):
+        fake.extra += cost_s
+        return detect(image)
+
+    monkeypatch.setattr(rig.node.detector, "detect", slow)
+
+
+def test_frames_costlier_than_the_budget_are_skipped_and_counted(context, scene, monkeypatch):
+    """0.4 of a core and frames costing 0.6 s each: the first goes through (the bucket holds
+    0.2 s), leaving 0.4 s of debt that takes 1 s to refill; frames sent in between are skipped,
+    counted on /diagnostics, and the node goes on."""
+    rig = Rig(context)
+    try:
+        assert rig.ready()
+        costly(rig, monkeypatch, 0.6)
+        img = scene[0]
+        t0 = time.monotonic()
+        rig.send(image_msg(img, stamp_s=30.0))
+        sent = 1
+        while time.monotonic() - t0 < 0.3:
+            rig.send(image_msg(img, stamp_s=30.0 + 0.01 * sent))
+            sent += 1
+        assert sent >= 2 and len(rig.poses) == 1
+        assert rig.node.skipped_budget == sent - 1 and rig.node.budget.skipped == sent - 1
+        status, values = rig.diagnostics_after(sent)
+        assert values["skipped_budget"] == str(sent - 1) and values["cpu_budget"] == "0.4"
+        assert values["detections"] == "1" and values["skipped_stale"] == "0"
+        assert "skipped" in status.message and float(values["cpu_used"]) > 0.0
+        time.sleep(max(0.0, t0 + 1.1 - time.monotonic()))  # the debt is paid off: the next frame is worked on
+        rig.send(image_msg(img, stamp_s=31.0))
+        assert rig.spin_until(lambda: len(rig.poses) == 2)
+    finally:
+        rig.close()
+
+
+def test_frames_cheaper_than_the_budget_are_never_skipped(rig, scene, monkeypatch):
+    """10 ms more a frame (0.3 of a core at 30 Hz; here about 20 Hz) against the default 0.4."""
+    costly(rig, monkeypatch, 0.010)
+    img = scene[0]
+    for k in range(12):
+        rig.send(image_msg(img, stamp_s=40.0 + k / 30.0))
+    assert rig.node.skipped_budget == 0 and len(rig.poses) == 12
+
+
+def test_cpu_budget_is_a_live_parameter_with_a_range(rig):
+    assert rig.node.budget.fraction == 0.4
+    assert rig.set_parameter(rig.probe, "marker_detector", "cpu_budget", 0.25).successful
+    assert rig.node.budget.fraction == 0.25
+    for bad in (0.05, 1.5):
+        assert not rig.set_parameter(rig.probe, "marker_detector", "cpu_budget", bad).successful
+    assert rig.node.budget.fraction == 0.25
+
+
+def test_the_process_scope_charges_the_whole_process(context, scene):
+    """As its own process (main): what the process spent since the previous frame, worked on or not."""
+    with pytest.raises(ValueError):
+        MarkerDetectorNode(context=context, cpu_scope="thread")
+    rig = Rig(context, cpu_scope="process")
+    try:
+        assert rig.ready()
+        charged = rig.node.budget.charged_s
+        cpu = time.process_time()
+        time.sleep(0.01)
+        for k in range(3):
+            rig.send(image_msg(scene[0], stamp_s=50.0 + k))
+        assert rig.node.budget.charged_s - charged >= 0.5 * (time.process_time() - cpu) > 0.0
+        _, values = rig.diagnostics_after(3)
+        assert values["cpu_scope"] == "process"
+    finally:
+        rig.close()

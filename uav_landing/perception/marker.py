@@ -33,6 +33,12 @@ default floor at nominal noise, the RMS of the whole error (bias and scatter) is
 predicted sigmas per component, 1.3-2.1 along the line of sight. Not covered: IPPE's two-fold
 ambiguity (the mirror pose about the line of sight; the better of the two is kept, see
 ``MarkerObservation.ambiguity``).
+
+Cost: a marker being tracked is searched in a window around its last detection; the whole frame
+in the image scaled by ``DetectorSettings.search_scale``, the marker then found again at full
+resolution (``MarkerDetector._search_whole``), which made a frame of random pixels (no marker,
+a great many candidate contours) 4x cheaper. :class:`CpuBudget` decides which frames to work on
+so that a stream's CPU stays within a fraction of one core (marker_detector's ``cpu_budget``).
 """
 
 from __future__ import annotations
@@ -110,6 +116,8 @@ class DetectorSettings:
     max_reprojection_error_px: float = spec("px", 0.01, 100.0, "a pose whose RMS corner residual exceeds this is dropped (not a flat square: occluded or misdetected)", default=1.5)
     roi_margin: float = spec("-", 0.0, 10.0, "after a detection the next frame is searched only around it, its bounding box grown by this fraction of its size on each side (plus 16 px); 0: every frame whole", default=0.5)
     full_frame_every: int = spec("frames", 1, 1000, "while tracking in that window, every this many frames the whole frame is searched (a second copy of the id outside the window is then seen)", default=10)
+    search_scale: float = spec("-", 0.1, 1.0, "the whole frame is searched in the image scaled by this, and a marker found there is then detected in a full-resolution window around it (the corners are the full image's); 1: searched at full resolution", default=0.5)
+    full_resolution_every: int = spec("frames", 1, 1000, "when the scaled search finds no marker, the whole frame is searched at full resolution too if the previous frame had the marker, else at the first of such frames and every this many after (a marker too small for the scaled image is acquired that much later)", default=10)
 
 
 @dataclass(frozen=True)
@@ -181,7 +189,9 @@ class MarkerDetector:
         # the white square, which decodes to nothing: a frontal marker at 2 m was found in 16 of
         # 30 noisy frames, 30 of 30 at 0.05 (OpenCV's default before 4.7).
         params.minMarkerDistanceRate = self.settings.min_marker_distance_rate
-        self._aruco = cv2.aruco.ArucoDetector(check_marker_id(marker), params)
+        dictionary = check_marker_id(marker)
+        self._aruco = cv2.aruco.ArucoDetector(dictionary, params)
+        self._coarse = cv2.aruco.ArucoDetector(dictionary, _scaled_search_parameters(self.settings))
         self.object_points = ippe_square_points(marker.size_m)
         self.last_rejection: str | None = None
         """Why the latest image was refused as malformed (None if it was a valid image)."""
@@ -192,8 +202,13 @@ class MarkerDetector:
         # same corners to 1e-4 px (benchmarks/bench_perception.py).
         self._last_corners: np.ndarray | None = None
         self._frames_in_window = 0
+        self._scaled_misses = 0
         self.windowed = 0
         """Frames searched in the window around the previous detection (the rest: whole)."""
+        self.scaled = 0
+        """Whole-frame searches in the image scaled by ``settings.search_scale``."""
+        self.full_resolution = 0
+        """Whole-frame searches at full resolution (search_scale 1, or the scaled search's fallback)."""
 
     @classmethod
     def from_camera(cls, marker: MarkerParams, camera: CameraParams,
@@ -226,7 +241,7 @@ class MarkerDetector:
                 self.windowed += 1
             if not found:  # no window, or the marker left it: the whole frame
                 self._frames_in_window = 0
-                corners, ids, _ = self._aruco.detectMarkers(grey)
+                corners, ids = self._search_whole(grey, seen_last=last is not None)
         except cv2.error as exc:  # check_image should have caught it; never let an image raise
             self.last_rejection = f"OpenCV refused the image: {exc}"
             return None
@@ -249,6 +264,7 @@ class MarkerDetector:
         obs = self._pose(c)
         if obs is not None:
             self._last_corners = c
+            self._scaled_misses = 0
         return obs
 
     def _window(self, corners: np.ndarray | None, shape: tuple[int, ...]) -> tuple[int, int, int, int] | None:
@@ -256,12 +272,58 @@ class MarkerDetector:
         st = self.settings
         if corners is None or st.roi_margin <= 0.0 or self._frames_in_window + 1 >= st.full_frame_every:
             return None
-        lo, hi = corners.min(axis=0), corners.max(axis=0)
-        grow = st.roi_margin * (hi - lo) + 16.0
-        h, w = shape[:2]
-        x0, y0 = (int(max(v, 0.0)) for v in lo - grow)
-        x1, y1 = int(min(hi[0] + grow[0], w)), int(min(hi[1] + grow[1], h))
-        return (x0, y0, x1, y1) if x1 - x0 >= 16 and y1 - y0 >= 16 else None
+        return _window_around(corners, st.roi_margin, shape)
+
+    def _in_window(self, grey: np.ndarray, window: tuple[int, int, int, int]) -> tuple[list, np.ndarray | None]:
+        """ArUco's (corners, ids) in a window of the full-resolution image, in the image's pixels."""
+        x0, y0, x1, y1 = window
+        corners, ids, _ = self._aruco.detectMarkers(np.ascontiguousarray(grey[y0:y1, x0:x1]))
+        return [c + np.array([x0, y0], dtype=np.float32) for c in corners], ids
+
+    def _search_whole(self, grey: np.ndarray, seen_last: bool) -> tuple[list, np.ndarray | None]:
+        """ArUco's (corners, ids) over the whole frame, the configured marker's corners at full resolution.
+
+        On noise or clutter most of a whole-frame search is ArUco's contours of candidates (a
+        640x360 frame of random pixels: 22 ms, three adaptive-threshold passes of about 7 ms).
+        The search therefore runs in the image scaled by ``search_scale`` (a quarter of the
+        pixels at 0.5, with the cheaper parameters of :func:`_scaled_search_parameters`: 2.9 ms
+        on that frame), and each copy of the marker it finds is detected again in a
+        full-resolution window around it (the tracking window's search, whose corners are the
+        whole frame's to 1e-4 px): the observation is never made from the scaled image. When the
+        scaled image has no copy of the marker, the full-resolution search follows if the
+        previous frame had the marker, else on the first such frame since the last detection and
+        every ``full_resolution_every``-th after: a marker too small for the scaled image (beyond
+        about 3.5 m at the paper's 50 deg obliquity, 5 m frontal, at 0.5; the paper flies within
+        2 m) is still acquired, at worst that many frames late. On random pixels: 5.3 ms a
+        frame on average instead of 22.7 (benchmarks/bench_perception.py).
+        """
+        st = self.settings
+        if st.search_scale < 1.0:
+            self.scaled += 1
+            s = st.search_scale
+            small = cv2.resize(grey, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+            corners, ids, _ = self._coarse.detectMarkers(small)
+            mine = [] if ids is None else [i for i, v in enumerate(ids.ravel()) if v == self.marker.id]
+            if mine:
+                self._scaled_misses = 0
+                # scaled pixel centres back to the full image's: u = (u_s + 0.5) / s - 0.5
+                found = [(corners[i].reshape(4, 2).astype(float) + 0.5) / s - 0.5 for i in mine]
+                if len(found) > 1:  # two copies: a miss whatever the full resolution says
+                    return [f.reshape(1, 4, 2).astype(np.float32) for f in found], ids[mine]
+                window = _window_around(found[0], _REFINE_MARGIN, grey.shape)
+                if window is not None:
+                    full_corners, full_ids = self._in_window(grey, window)
+                    if full_ids is not None and self.marker.id in full_ids.ravel():
+                        return full_corners, full_ids
+                # not confirmed at full resolution: the whole frame at full resolution decides
+            else:
+                self._scaled_misses += 1
+                # the first miss of a run, then every full_resolution_every-th
+                if not seen_last and (self._scaled_misses - 1) % st.full_resolution_every != 0:
+                    return corners, ids  # other ids, for the miss's reason
+        self.full_resolution += 1
+        corners, ids, _ = self._aruco.detectMarkers(grey)
+        return corners, ids
 
     def _pose(self, c: np.ndarray) -> MarkerObservation | None:
         obj = self.object_points
@@ -305,6 +367,125 @@ class MarkerDetector:
         )
 
 
+_REFINE_MARGIN = 0.5
+"""A marker found in the scaled image is detected again in a full-resolution window grown by
+this fraction of its size on each side (plus 16 px): the tracking window's default, which gave
+the whole frame's corners to 1e-4 px."""
+
+
+def _window_around(corners: np.ndarray, margin: float, shape: tuple[int, ...]) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1): the corners' bounding box grown by ``margin`` of its size and 16 px on
+    each side, cut to the image; None if that leaves less than 16 x 16 px."""
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    grow = margin * (hi - lo) + 16.0
+    h, w = shape[:2]
+    x0, y0 = (int(max(v, 0.0)) for v in lo - grow)
+    x1, y1 = int(min(hi[0] + grow[0], w)), int(min(hi[1] + grow[1], h))
+    return (x0, y0, x1, y1) if x1 - x0 >= 16 and y1 - y0 >= 16 else None
+
+
+def _scaled_search_parameters(settings: DetectorSettings) -> cv2.aruco.DetectorParameters:
+    """ArUco's parameters for the whole-frame search in the scaled image: only where the marker is.
+
+    Measured on 640x360 frames of random pixels scaled by 0.5 (one OpenCV thread): OpenCV's
+    defaults took 5.2 ms (22 ms unscaled). Two adaptive-threshold windows, 3 and 13 px (6 and
+    26 px of the full image, the span of OpenCV's 3, 13, 23), instead of three: 3.5 ms; and
+    candidates whose perimeter is under a tenth of the scaled image's width dropped before they
+    are fitted and read (8 px a side there: a 0.3 m marker at 10 m): 2.9 ms. No corner
+    refinement (the corners are found again at full resolution), and candidates up to 1 px from
+    the border kept (OpenCV's 3 px would be 6 px of the full image, past border_margin_px).
+    With these, over 10 renders with nominal noise and blur per scene (benchmarks/bench_perception.py),
+    the scaled image had the marker wherever the full resolution did out to 3.5 m in the paper's
+    pose (50 deg oblique) and 5 m frontal or 52 deg oblique, and the detector found the marker
+    in the same 177 of the bench approach's 200 frames either way (in the others it outgrows
+    the image).
+    """
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+    p.adaptiveThreshWinSizeMin = 3
+    p.adaptiveThreshWinSizeMax = 13
+    p.adaptiveThreshWinSizeStep = 10
+    p.minMarkerPerimeterRate = 0.1
+    p.minDistanceToBorder = 1
+    p.minMarkerDistanceRate = settings.min_marker_distance_rate
+    return p
+
+
+class CpuBudget:
+    """Whether to work on a frame, so that the CPU it costs stays within a fraction of one core.
+
+    A token bucket over CPU seconds. The bucket fills at ``fraction`` CPU seconds per wall
+    second, up to ``fraction * burst_s`` (it starts full); the CPU spent is taken out of it
+    (:meth:`charge`: a frame's cost, after it; or :meth:`update`: what was spent since the
+    previous call, netted against that interval's filling); a frame is worked on only while the
+    bucket is not in debt (:meth:`admit`: level >= 0), and skipped otherwise. The CPU charged over any wall interval T is then at most
+    ``fraction * (T + burst_s)`` plus one frame's cost (the last one admitted may overdraw), so
+    its running average tends to ``fraction``; the burst lets an occasional expensive frame (a
+    whole-frame search among cheap windowed ones) through without a skip. A stream whose every
+    frame costs less than ``fraction`` times the frame period never skips one (the bucket stays
+    full); one whose frames cost c > fraction * period is worked on at fraction * period / c of
+    its frames, the others skipped evenly, the newest always next in line.
+
+    ``fraction`` is a fraction of one core (0.4: 40 %); times are seconds, the wall clock's
+    (``now``: any monotonic clock, e.g. time.monotonic) and CPU (e.g. time.thread_time deltas).
+    """
+
+    def __init__(self, fraction: float, burst_s: float = 0.5, now: float | None = None):
+        self._check(fraction, burst_s)
+        self.fraction, self.burst_s = float(fraction), float(burst_s)
+        self.level = self.capacity
+        """CPU seconds the bucket holds (negative: in debt, frames are skipped)."""
+        self._last: float | None = None if now is None else float(now)
+        self.admitted = 0
+        self.skipped = 0
+        self.charged_s = 0.0
+        """CPU seconds charged since the start."""
+
+    @staticmethod
+    def _check(fraction: float, burst_s: float) -> None:
+        if not (math.isfinite(fraction) and fraction > 0.0):
+            raise ValueError(f"the CPU budget must be a positive fraction of a core, got {fraction!r}")
+        if not (math.isfinite(burst_s) and burst_s > 0.0):
+            raise ValueError(f"the CPU budget's burst must be positive seconds, got {burst_s!r}")
+
+    @property
+    def capacity(self) -> float:
+        """The most CPU seconds the bucket holds: ``fraction * burst_s``."""
+        return self.fraction * self.burst_s
+
+    def set_fraction(self, fraction: float) -> None:
+        """A new budget from now on (the level is kept, cut to the new capacity)."""
+        self._check(fraction, self.burst_s)
+        self.fraction = float(fraction)
+        self.level = min(self.level, self.capacity)
+
+    def update(self, now: float, spent_s: float = 0.0) -> None:
+        """Fill the bucket for the wall time since the previous call, less ``spent_s``, the CPU
+        spent over that time: the two as one flow, so that a long wait whose CPU stayed within
+        the budget (an idle node's executor) leaves the bucket full, not in debt."""
+        dt = 0.0 if self._last is None else max(0.0, now - self._last)
+        self._last = now if self._last is None else max(self._last, now)
+        spent_s = max(0.0, spent_s)
+        self.level = min(self.capacity, self.level + self.fraction * dt - spent_s)
+        self.charged_s += spent_s
+
+    def charge(self, cpu_s: float) -> None:
+        """Take the CPU seconds a frame cost out of the bucket."""
+        if cpu_s > 0.0:
+            self.level -= cpu_s
+            self.charged_s += cpu_s
+
+    def admit(self, now: float) -> bool:
+        """Whether to work on a frame that arrived at ``now`` (counted in ``admitted`` or ``skipped``)."""
+        self.update(now)
+        ok = self.level >= 0.0
+        if ok:
+            self.admitted += 1
+        else:
+            self.skipped += 1
+        return ok
+
+
 def image_from_buffer(data: Any, width: int, height: int, encoding: str,
                       step: int) -> tuple[np.ndarray | None, str | None]:
     """A sensor_msgs/Image's fields as an (H x W x 3 bgr8 image, None), or (None, reason).
@@ -345,6 +526,6 @@ def image_from_buffer(data: Any, width: int, height: int, encoding: str,
 
 
 __all__ = [
-    "DetectorSettings", "ENCODINGS", "MarkerDetector", "MarkerObservation", "R_PM", "aruco_dictionary",
+    "CpuBudget", "DetectorSettings", "ENCODINGS", "MarkerDetector", "MarkerObservation", "R_PM", "aruco_dictionary",
     "check_marker_id", "image_from_buffer", "ippe_square_points", "so3_left_jacobian",
 ]
