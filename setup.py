@@ -15,6 +15,7 @@ CONSOLE_SCRIPTS: list[str] = [
     "uav-landing-report = uav_landing.report:main",
     "uav-landing-replay = uav_landing.replay:main",
     "uav-landing-params = uav_landing.launching:main",
+    "uav-landing-bag-reindex = uav_landing.bag.reindex:main",
     "driver_bridge = uav_landing.nodes.driver_bridge:main",
     "marker_detector = uav_landing.nodes.marker_detector:main",
     "quad_estimator = uav_landing.nodes.quad_estimator:main",

@@ -15,6 +15,17 @@ Jazzy install take it as their own:
 - sqlite3 (rosbag2_storage_sqlite3, database schema 4): the ``schema``, ``metadata``, ``topics``,
   ``message_definitions`` and ``messages`` tables.
 
+A recording survives its recorder's death (SIGKILL, a crash) but for its last moments: every
+:data:`FLUSH_PERIOD_S` of wall time (checked at each message, and by the recorder node's timer
+when nothing arrives) :meth:`BagWriter.flush` closes the mcap chunk in progress, however small,
+and hands the file's buffer to the OS (sqlite3: commits, in WAL mode as rosbag2's "resilient"
+preset), then rewrites metadata.yaml atomically. metadata.yaml is there from the start, marked as
+unfinished (a top-level :data:`UNFINISHED_KEY` section beside rosbag2's, which rosbag2 and rosbags
+ignore); :meth:`BagWriter.close` replaces it with the final one, without the mark, and completes
+the storage file. A bag left unfinished is read by :mod:`.reader` up to its last complete record
+and completed by ``uav-landing-bag-reindex`` (:mod:`.reindex`). Data handed to the OS survives the
+process, not a power cut: nothing is fsync'ed (rosbag2 does not either).
+
 Definitions and hashes come from the interface packages' installed files (:mod:`.typehash`).
 A type whose .msg files are missing gets its definition from rosbags' Jazzy typestore; one whose
 type description (.json) is missing gets an empty hash, which is what rosbag2 records when it
@@ -23,10 +34,13 @@ cannot learn one.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
+import socket
 import sqlite3
 import struct
+import time
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
@@ -61,6 +75,15 @@ MCAP_CHUNK_SIZE = 768 * 1024
 """libmcap's default chunk size (uncompressed bytes), which rosbag2 keeps."""
 
 SQLITE_SCHEMA_VERSION = 4
+
+FLUSH_PERIOD_S = 0.5
+"""Wall time between flushes while recording: what a killed recorder loses is at most this plus
+the gap to the next message or timer check (the recorder's timer checks every 0.1 s), under a second.
+Wall time, not the messages' stamps: the loss is counted in wall time, and sim time may pause or race."""
+
+UNFINISHED_KEY = "uav_landing_recording"
+"""metadata.yaml's top-level section, beside ``rosbag2_bagfile_information``, while the bag is being
+written: ``closed: false``, the writer's pid and host. A closed bag's metadata.yaml has none."""
 
 _MAX_TIME = 2**63 - 1  # rosbag2's starting_time before the first message (nanoseconds::max)
 
@@ -177,7 +200,8 @@ class _McapFile:
     Uncompressed chunks of libmcap's default size, every index and the summary (schemas and
     channels repeated, statistics, summary offsets). Unlike rosbag2's (libmcap with noChunkCRC)
     each chunk carries its CRC, which readers check when asked to. The writer keeps one chunk in
-    memory and writes it out when it fills: a long recording goes to disk as it is made.
+    memory and writes it out when it fills, or at :meth:`flush` (every :data:`FLUSH_PERIOD_S`)
+    however small: a recording goes to disk as it is made.
     """
 
     def __init__(self, path: Path) -> None:
@@ -206,6 +230,16 @@ class _McapFile:
         """A ``rosbag2`` metadata record (rosbag2 writes one when it opens the file, one when it closes it)."""
         self._writer.add_metadata("rosbag2", {"serialized_metadata": serialized})
 
+    def flush(self) -> None:
+        """End the chunk in progress, however small, and hand everything to the OS.
+
+        foxglove's public ``Writer.flush()`` (mcap 1.6.0, the pinned version): it finalizes the
+        current chunk with its message indexes (nothing when it holds no message yet: its schema
+        and channel records wait for the next one) and flushes the stream. A kill
+        afterwards leaves a file whose every chunk is complete, less at most a cut-off last record.
+        """
+        self._writer.flush()
+
     def close(self, serialized: str) -> None:
         self.add_metadata(serialized)
         self._writer.finish()
@@ -230,15 +264,28 @@ _SQLITE_TABLES = (
 
 
 class _SqliteFile:
-    """One .db3 file with rosbag2's tables, written in one transaction that :meth:`close` commits."""
+    """One .db3 file with rosbag2's tables, in transactions that :meth:`flush` commits.
+
+    With ``journal_mode=WAL``, as rosbag2_storage_sqlite3's "resilient" preset: a commit appends
+    to the -wal file and never touches the pages already in the database, so a process killed at
+    any moment leaves a database that sqlite opens with every committed transaction (rosbag2's
+    default, an in-memory journal, leaves a corrupt one when a transaction's pages had spilled
+    into the file). ``synchronous=OFF``, as its default preset, not the resilient preset's NORMAL:
+    what a killed process wrote is the OS's already, and NORMAL's fsync at each checkpoint costs
+    the recorder ~4 ms per camera image (5.5 against 3.0 ms for a 700 kB row, stalls of 90 ms),
+    for a power cut only, which the mcap files are not fsync'ed against either. :meth:`close`
+    checkpoints the WAL and returns the file to rosbag2's default rollback mode: a closed bag is
+    one .db3 file, as before.
+    """
 
     def __init__(self, path: Path) -> None:
         if path.exists():
             raise FileExistsError(f"{path} exists")
         self._db = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
         try:
-            # rosbag2's pragmas for writing (its default, write-optimised preset).
-            self._db.execute("PRAGMA journal_mode=MEMORY;")
+            # rosbag2's resilient preset's journal (a kill loses no commit), its default preset's
+            # synchronous=OFF (no fsync: see the class's doc).
+            self._db.execute("PRAGMA journal_mode=WAL;")
             self._db.execute("PRAGMA synchronous=OFF;")
             for statement in _SQLITE_TABLES:
                 self._db.execute(statement)
@@ -272,9 +319,16 @@ class _SqliteFile:
         self._cursor.execute("INSERT INTO metadata (metadata_version, metadata) VALUES (?, ?)",
                              (METADATA_VERSION, serialized))
 
+    def flush(self) -> None:
+        """Commit what was written (a killed process keeps it) and start the next transaction."""
+        self._db.execute("COMMIT")
+        self._db.execute("BEGIN")
+
     def close(self, serialized: str) -> None:
         self.add_metadata(serialized)
         self._db.execute("COMMIT")
+        # Checkpoint the WAL into the database and remove it: one file in rosbag2's default mode.
+        self._db.execute("PRAGMA journal_mode=DELETE;")
         self._db.close()
 
     def abort(self) -> None:
@@ -288,13 +342,58 @@ class _SqliteFile:
 _STORAGE_CLASSES = {"mcap": _McapFile, "sqlite3": _SqliteFile}
 
 
+_MARK = 7_349_162_558_000_000_000
+"""Placeholder integers (19 digits, no real count or time this far from both) in the cached text of
+metadata.yaml's snapshots, where each flush puts the counts and times."""
+_MARKS = re.compile(r"(?<=: )(7349162558\d{9})(?=\n)")
+
+
+def metadata_document(storage: str, topics: list[tuple[dict[str, Any], int]],
+                      files: list[tuple[str, int, int, int]], custom: dict[str, str] | None,
+                      ros_distro: str = ROS_DISTRO) -> dict[str, Any]:
+    """rosbag2's BagMetadata, its keys in the order rosbag2_storage emits them.
+
+    ``topics``: (topic_metadata, message count); ``files``: (relative path, start [ns], duration
+    [ns], message count), start ignored for a file without messages.
+    """
+    count = sum(n for *_, n in files)
+    starts = [start for _, start, _, n in files if n]
+    ends = [start + duration for _, start, duration, n in files if n]
+    start = min(starts) if starts else _MAX_TIME
+    return {
+        "version": METADATA_VERSION,
+        "storage_identifier": storage,
+        "duration": {"nanoseconds": max(ends) - start if ends else 0},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": count,
+        "topics_with_message_count": [{"topic_metadata": meta, "message_count": n} for meta, n in topics],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [path for path, *_ in files],
+        "files": [{"path": path, "starting_time": {"nanoseconds_since_epoch": fstart if n else _MAX_TIME},
+                   "duration": {"nanoseconds": duration if n else 0}, "message_count": n}
+                  for path, fstart, duration, n in files],
+        "custom_data": dict(custom) if custom else None,
+        "ros_distro": ros_distro,
+    }
+
+
+def write_metadata_yaml(directory: Path, text: str) -> None:
+    """``directory``/metadata.yaml := ``text``, atomically: a reader (or a kill) sees the old file or the new."""
+    tmp = directory / "metadata.yaml.tmp"
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, directory / "metadata.yaml")
+
+
 class BagWriter:
     """A rosbag2 directory being written; a context manager that closes it (metadata.yaml) on exit.
 
-    ``BagWriter(path, storage="mcap")`` creates ``path`` at once (it must not exist) and opens
-    the storage file ``<name>_0.mcap`` or ``<name>_0.db3`` (rosbag2's naming); :meth:`close` (or
-    leaving the ``with`` block, even on an exception, since what was recorded is still good)
-    writes the index and metadata.yaml, without which no reader can open the bag.
+    ``BagWriter(path, storage="mcap")`` creates ``path`` at once (it must not exist), opens the
+    storage file ``<name>_0.mcap`` or ``<name>_0.db3`` (rosbag2's naming) and writes a
+    metadata.yaml marked unfinished. :meth:`write` flushes every :data:`FLUSH_PERIOD_S` (and so does
+    :meth:`flush_if_due`, for a caller's timer), so a killed writer leaves a bag readable to within
+    a second of its death. :meth:`close` (or leaving the ``with`` block, even on an exception,
+    since what was recorded is still good) writes the index and the final metadata.yaml.
     """
 
     def __init__(self, path: str | Path, storage: str = "mcap") -> None:
@@ -313,7 +412,13 @@ class BagWriter:
         """Messages written per topic."""
         self.bytes_written = 0
         """Payload bytes written (the files on disk add the index and headers)."""
+        self.flushes = 0
+        """Flushes so far (the one at open included)."""
         self.closed = False
+        self._dirty = False
+        self._flush_due = 0.0
+        self._template: tuple[tuple[int, int], list[str]] | None = None  # (key, text split at the marks)
+        self._custom_version = 0
         try:
             self.path.mkdir(parents=True)
         except FileExistsError:
@@ -326,6 +431,7 @@ class BagWriter:
         try:
             self._storage: Any = _STORAGE_CLASSES[storage](self.path / self.file_name)
             self._storage.add_metadata(dump_yaml(self._metadata()))
+            self._flush()  # header and metadata on disk, and metadata.yaml: readable from now on
         except BaseException as exc:
             # The caller never gets this writer to close (a failure, or Ctrl-C while the file is
             # made): leave no half-made bag behind; nothing was recorded into it.
@@ -350,6 +456,7 @@ class BagWriter:
             raise BagError(f"cannot add topic {topic} to {self.path}: {exc}") from None
         self._topics[topic] = (topic_id, msgtype, definition, qos)
         self.counts[topic] = 0
+        self._dirty = True
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Store ``key: value`` in metadata.yaml's custom_data (e.g. the flight's parameters as YAML)."""
@@ -357,6 +464,8 @@ class BagWriter:
         if not isinstance(key, str) or not isinstance(value, str):
             raise BagError(f"custom_data must map strings to strings, got {key!r}: {type(value).__name__}")
         self._custom[key] = value
+        self._custom_version += 1
+        self._dirty = True
 
     @property
     def topics(self) -> list[str]:
@@ -387,33 +496,74 @@ class BagWriter:
             self._start = t_ns
         if t_ns > self._end:
             self._end = t_ns
+        self._dirty = True
+        if time.monotonic() >= self._flush_due:
+            self.flush()
+
+    # -- surviving a kill --------------------------------------------------------------------
+    def flush(self) -> None:
+        """Put everything written so far on disk (as far as the OS: a killed process keeps it) and
+        rewrite metadata.yaml, still marked unfinished, with the counts and times of now."""
+        self._check_open()
+        try:
+            self._flush()
+        except Exception as exc:  # OSError, sqlite3.Error: disk full, directory gone
+            raise BagError(f"cannot flush bag {self.path}: {exc}") from None
+
+    def flush_if_due(self) -> bool:
+        """:meth:`flush` if something changed and :data:`FLUSH_PERIOD_S` has passed since the last
+        one (a recorder's timer calls this when no message comes); True when it flushed."""
+        if self.closed or not self._dirty or time.monotonic() < self._flush_due:
+            return False
+        self.flush()
+        return True
+
+    def _flush(self) -> None:
+        self._storage.flush()
+        write_metadata_yaml(self.path, self._snapshot_yaml())
+        self._dirty = False
+        self.flushes += 1
+        self._flush_due = time.monotonic() + FLUSH_PERIOD_S
+
+    def _unfinished_section(self) -> dict[str, Any]:
+        return {"closed": False, "writer_pid": os.getpid(), "writer_host": socket.gethostname(),
+                "flush_period_s": FLUSH_PERIOD_S,
+                "note": "being recorded, or its recorder died: the counts are those of the last flush; "
+                        "uav-landing-bag-reindex completes a bag whose recorder died"}
+
+    def _snapshot_yaml(self) -> str:
+        """metadata.yaml while recording: the final document's text and the unfinished section.
+
+        Dumping it takes PyYAML ~25 ms for the graph's 28 topics, too long twice a second on the
+        recorder's thread; the text is rendered once per set of topics and custom data, with
+        placeholders where the numbers go, and the numbers are put in at each flush (~0.1 ms).
+        """
+        key = (len(self._topics), self._custom_version)
+        if self._template is None or self._template[0] != key:
+            marks = iter(range(_MARK, _MARK + 3 + len(self._topics)))
+            start, duration, count = next(marks), next(marks), next(marks)
+            doc = self._metadata_document({t: next(marks) for t in self._topics},
+                                          [(self.file_name, start, duration, count)])
+            text = dump_yaml({"rosbag2_bagfile_information": doc, UNFINISHED_KEY: self._unfinished_section()})
+            self._template = (key, _MARKS.split(text))
+        count = sum(self.counts.values())
+        values = [self._start if count else _MAX_TIME, self._end - self._start if count else 0, count,
+                  *(self.counts[t] for t in self._topics)]
+        parts = self._template[1]
+        return "".join(part if i % 2 == 0 else str(values[int(part) - _MARK]) for i, part in enumerate(parts))
 
     # -- the end -----------------------------------------------------------------------------
     def _metadata(self) -> dict[str, Any]:
-        """rosbag2's BagMetadata, its keys in the order rosbag2_storage emits them."""
+        """rosbag2's BagMetadata of the bag as written so far."""
         count = sum(self.counts.values())
-        start = self._start if count else _MAX_TIME
-        duration = self._end - self._start if count else 0
-        return {
-            "version": METADATA_VERSION,
-            "storage_identifier": self.storage,
-            "duration": {"nanoseconds": duration},
-            "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": count,
-            "topics_with_message_count": [
-                {"topic_metadata": {"name": topic, "type": msgtype, "serialization_format": "cdr",
-                                    "offered_qos_profiles": qos_profiles([OFFERED_QOS[qos]]),
-                                    "type_description_hash": definition.type_hash},
-                 "message_count": self.counts[topic]}
-                for topic, (_, msgtype, definition, qos) in self._topics.items()],
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [self.file_name],
-            "files": [{"path": self.file_name, "starting_time": {"nanoseconds_since_epoch": start},
-                       "duration": {"nanoseconds": duration}, "message_count": count}],
-            "custom_data": dict(self._custom) or None,
-            "ros_distro": ROS_DISTRO,
-        }
+        return self._metadata_document(self.counts, [(self.file_name, self._start, self._end - self._start, count)])
+
+    def _metadata_document(self, counts: dict[str, int], files: list[tuple[str, int, int, int]]) -> dict[str, Any]:
+        topics = [({"name": topic, "type": msgtype, "serialization_format": "cdr",
+                    "offered_qos_profiles": qos_profiles([OFFERED_QOS[qos]]),
+                    "type_description_hash": definition.type_hash}, counts[topic])
+                  for topic, (_, msgtype, definition, qos) in self._topics.items()]
+        return metadata_document(self.storage, topics, files, self._custom)
 
     def close(self) -> None:
         """Finish the storage file and write metadata.yaml; a second call does nothing."""
@@ -423,10 +573,9 @@ class BagWriter:
         metadata = self._metadata()
         try:
             self._storage.close(dump_yaml(metadata))
-            # Only once the storage file is complete: a bag with metadata.yaml is a finished one.
-            tmp = self.path / "metadata.yaml.tmp"
-            tmp.write_text(dump_yaml({"rosbag2_bagfile_information": metadata}), encoding="utf-8")
-            tmp.replace(self.path / "metadata.yaml")
+            # Only once the storage file is complete: a metadata.yaml without the unfinished
+            # section is a finished bag's.
+            write_metadata_yaml(self.path, dump_yaml({"rosbag2_bagfile_information": metadata}))
         except Exception as exc:  # disk full, storage gone: say so, and leave no half-open file
             try:
                 self._storage.abort()

@@ -11,6 +11,12 @@ resolved as the node's own (``-r __ns:=/drone1`` records ``/drone1/ardrone/imu``
 stamped with their receive time on the node's clock (``use_sim_time`` honoured). On Ctrl-C or
 SIGTERM the bag is closed cleanly (index and metadata.yaml written); a bag that cannot be created
 (the directory exists, a type is unknown) is one logged line and exit code 1.
+
+A recorder killed outright (SIGKILL, a crash, the OOM killer) loses under a second: the writer
+flushes every :data:`~uav_landing.bag.writer.FLUSH_PERIOD_S` of wall time (the mcap chunk closed,
+metadata.yaml rewritten), at a message, or at this node's steady-clock timer when none comes (sim
+time may stand still). The readers take such a bag with a warning; ``uav-landing-bag-reindex``
+completes it.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from typing import Callable
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -29,9 +36,12 @@ from rclpy.node import Node
 from uav_landing.bag import STORAGES, BagError, BagWriter, message_class, message_definition
 from uav_landing.bag.recorder import Recorder
 from uav_landing.bag.topics import KNOWN_RECORDED_TOPICS, RECORDED_TOPICS, in_root, qos_kind
-from uav_landing.nodes.common import spin_node
+from uav_landing.nodes.common import ThrottledWarner, spin_node
 
 NAME = "flight_recorder"
+
+FLUSH_CHECK_S = 0.1
+"""How often the steady-clock timer asks the writer whether a flush is due (a comparison unless it is)."""
 
 
 def default_output_dir() -> str:
@@ -102,6 +112,11 @@ class FlightRecorder(Node):
             self.writer.set_custom_data("wall_start", datetime.now().astimezone().isoformat(timespec="seconds"))
             self.writer.set_custom_data("use_sim_time", str(bool(g("use_sim_time"))).lower())
             self.recorder = Recorder(self, self.writer, topics, qos=recorded_qos(topics, self.resolve_topic_name))
+            self.writer.flush()  # metadata.yaml lists every topic from the start
+            self._flush_warner = ThrottledWarner(self.get_logger().error)
+            # Wall time, not the node's clock: under use_sim_time a stopped /clock must not stop the flushes.
+            self._flush_timer = self.create_timer(FLUSH_CHECK_S, self._flush_if_due,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
             self._t0 = time.monotonic()
             self.get_logger().info(f"recording {len(topics)} topics into {self.writer.path} ({self.writer.storage})")
         except BaseException as exc:
@@ -115,10 +130,17 @@ class FlightRecorder(Node):
                 self.writer.discard()
             raise
 
+    def _flush_if_due(self) -> None:
+        try:
+            self.writer.flush_if_due()
+        except BagError as exc:
+            self._flush_warner.warn("flush", str(exc))
+
     def close(self) -> None:
         """Stop listening and finish the bag (metadata.yaml); safe to call twice."""
         if self.writer.closed:
             return
+        self.destroy_timer(self._flush_timer)
         self.recorder.stop()
         self.writer.close()
         n = sum(self.writer.counts.values())
