@@ -241,7 +241,8 @@ def test_non_finite_cmd_vel_is_dropped_and_land_descends_to_contact(make_rig, tm
     land_pub.publish(Empty())
     assert rig.spin_until(lambda: rig.got["outcome"], 5.0)
     out = json.loads(rig.got["outcome"][0].data)
-    assert out["kind"] == "landed", out  # 0.3 m/s onto the level platform
+    # 0.3 m/s onto the level platform; ardrone/land is the bridge's abort, so it is judged as one
+    assert out["kind"] == "aborted" and out["surface"] == "platform" and out["landing_routine_time_s"] is not None, out
     assert rig.sim.motors_cut  # cut at contact (queued: the plant no longer steps)
 
 

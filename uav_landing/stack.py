@@ -2,6 +2,7 @@
 
     uav-landing-stack --scenario FILE [--params FILE ...] [--json OUT] [--write-params FILE]
                       [--seed N] [--timeout S] [--free-run] [--real-time-factor F] [--wall-clock]
+                      [--fault kill:NODE@T | sensors@T ...]
 
 Every node runs as its own process, started by the executable ``ros2 run`` would start
 (``<prefix>/lib/uav_landing/<exe>``) with ``--ros-args --params-file <generated YAML>`` and
@@ -33,7 +34,24 @@ and the scenario name in its ``custom_data``; and ``report/`` (uav-landing-repor
 figures). The runner's FlightLog is fed from the recorded messages themselves, in recorded
 order, so ``uav-landing-report <out>/bag`` reproduces the printed summary exactly.
 
-Exit code 0 when the drone landed, 1 otherwise (crash, timeout, a node failed), 2 on bad input.
+Faults (``--fault``, repeatable), to try what the graph does when a part of it is lost:
+``kill:NODE@T`` SIGKILLs NODE (one of driver_bridge, marker_detector, quad_estimator,
+platform_estimator, nmpc_controller) T s of sim time after the controller accepted ~/start;
+``sensors@T`` sets sim_plant's ``sensors_off_after_s`` to T (the drone's IMU, altitude,
+velocity and camera stop T s after the release, which follows ~/start by a control period or
+two). The expected answer: the controller hovers on its stale estimates (``stale_timeout_s``)
+and, after ``abort_after_stale_s``, says ABORT; the bridge's supervisor climbs clear and sends
+``ardrone/land`` (for a dead controller, after its own ``lost_timeout_s``); the plant judges the
+flight as an aborted one (outcome ``aborted``: came down in the landing routine, on the ground
+or the platform; ``collided``: the platform met the drone). Lockstep waits for the bridge's tick
+of every period, so a dead controller or bridge freezes sim time: fly faults with
+``--free-run`` (at a --real-time-factor the machine keeps up with, e.g. 0.3 on two cores).
+The summary shows the outcome, the controller's status sequence and, with a fault, the
+supervisor's states and the fault's timings (also in the JSON, under ``run.fault``).
+
+Exit code 0 when the drone landed, 3 when an aborted flight ended safely (outcome ``aborted``:
+the drone came down in its landing routine after an abort, with no collision), 1 otherwise
+(crash, collision, timeout, a node failed), 2 on bad input.
 """
 
 from __future__ import annotations
@@ -54,6 +72,7 @@ import numpy as np
 import yaml
 
 from uav_landing.flight_log import FlightLog, flight_metrics, summary
+from uav_landing.nodes.common import FLYING as FLYING_STATES
 from uav_landing.params import (ParameterError, check_node_parameters, config_dir, load_model_params,
                                 merge_parameter_files)
 
@@ -74,6 +93,37 @@ FREE_RUN_RTF = 1.0
 # Python (most of an idle node's CPU is the executor waking up), and 20 ms still divides every
 # timer of the graph (the 80 ms control period, 50 Hz quad_state, 25 Hz platform_state).
 PLANT_RATES = {"clock_rate_hz": 50.0, "truth_rate_hz": 50.0}
+EXIT_LANDED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_ABORTED_SAFELY = 0, 1, 2, 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Fault:
+    """A --fault: ``kind`` kill (of ``node``) or sensors, ``at_s`` s of sim time after ~/start
+    (sensors: after the release)."""
+
+    kind: str
+    at_s: float
+    node: str = ""
+
+    def __str__(self) -> str:
+        return f"kill:{self.node}@{self.at_s:g}" if self.kind == "kill" else f"sensors@{self.at_s:g}"
+
+
+def parse_fault(text: str) -> Fault:
+    """``kill:NODE@T`` or ``sensors@T`` (T seconds, >= 0); ValueError saying what is wrong."""
+    what, sep, when = text.strip().rpartition("@")
+    try:
+        at = float(when)
+    except ValueError:
+        at = float("nan")
+    if not sep or not (at >= 0.0 and at < 3600.0):
+        raise ValueError(f"--fault {text!r}: expected kill:NODE@T or sensors@T, T seconds in [0, 3600)")
+    if what == "sensors":
+        return Fault("sensors", at)
+    kind, _, node = what.partition(":")
+    if kind != "kill" or node not in NODES:
+        raise ValueError(f"--fault {text!r}: expected kill:NODE@T (NODE one of {', '.join(NODES)}) or sensors@T")
+    return Fault("kill", at, node)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -115,6 +165,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="record only these topics (names of the graph's, e.g. /ardrone/imu /sim/outcome); "
                         "the summary and the report still see every topic they read")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage (default mcap)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault: kill:NODE@T SIGKILLs NODE (" + ", ".join(NODES) + ") T s of sim "
+                        "time after ~/start; sensors@T stops the drone's sensors T s after the release "
+                        "(sim_plant's sensors_off_after_s). Use with --free-run: lockstep waits for the "
+                        "controller's ticks. Exit code 3 when the flight then ends aborted safely")
     p.add_argument("--timeout", type=float, default=1800.0, metavar="S",
                    help="wall-clock limit of the whole run (default 1800 s: the first run compiles the "
                         "solvers, about 5.5 min for K = 2..16 on 2 cores, more on a slower machine)")
@@ -207,6 +262,7 @@ class Processes:
     def __init__(self, env: dict[str, str], log_dir: Path, params_file: Path, sim_time: bool = True) -> None:
         self.env, self.log_dir, self.params_file, self.sim_time = env, log_dir, params_file, sim_time
         self.procs: dict[str, subprocess.Popen] = {}
+        self.killed: set[str] = set()  # killed on purpose (--fault): not a failure
         self._logs: list[Any] = []
 
     def start(self, name: str, extra_params: Path | None = None) -> subprocess.Popen:
@@ -238,7 +294,16 @@ class Processes:
         return out
 
     def dead(self) -> list[str]:
-        return [f"{n} (exit {p.returncode})" for n, p in self.procs.items() if p.poll() is not None]
+        return [f"{n} (exit {p.returncode})" for n, p in self.procs.items()
+                if p.poll() is not None and n not in self.killed]
+
+    def kill(self, name: str) -> None:
+        """SIGKILL the child ``name``'s process group (a fault injected: :meth:`dead` leaves it out)."""
+        self.killed.add(name)
+        try:
+            os.killpg(self.procs[name].pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
 
     def _signal_all(self, sig: int) -> None:
         for p in self.procs.values():
@@ -337,6 +402,74 @@ def _subscribe_log(node, log: FlightLog, skip: set[str] = frozenset()) -> None:
                                  SENSOR_QOS if qos_kind(topic) == SENSOR else COMMAND_QOS)
 
 
+class StackLog(FlightLog):
+    """A FlightLog that also keeps, from /diagnostics, each change of the controller's state and
+    of the bridge's supervisor (state and LAND phase), stamped: what a fault's timings need."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.controller_states: list[tuple[float, str, str]] = []
+        """(stamp, state, abort_reason) at each change of nmpc_controller's state."""
+        self.supervisor_states: list[tuple[float, str, str, str]] = []
+        """(stamp, state, phase, reason) at each change of driver_bridge's supervisor state or phase."""
+
+    def _on_diagnostics(self, m) -> None:
+        super()._on_diagnostics(m)
+        from uav_landing.nodes.common import stamp_s
+
+        t = stamp_s(m.header.stamp)
+        for st in m.status:
+            v = {kv.key: kv.value for kv in st.values}
+            if st.name.startswith("nmpc_controller") and "state" in v:
+                if not self.controller_states or self.controller_states[-1][1] != v["state"]:
+                    self.controller_states.append((t, v["state"], v.get("abort_reason", "")))
+            elif st.name.startswith("driver_bridge: supervisor") and "state" in v:
+                key = (v["state"], v.get("phase", ""))
+                if not self.supervisor_states or self.supervisor_states[-1][1:3] != key:
+                    self.supervisor_states.append((t, *key, v.get("reason", "")))
+
+
+def status_sequence(status: Sequence[tuple[float, str]]) -> list[tuple[float, str]]:
+    """The controller's statuses as (first time received, status) at each change."""
+    out: list[tuple[float, str]] = []
+    for t, st in status:
+        if not out or out[-1][1] != st:
+            out.append((round(float(t), 3), st))
+    return out
+
+
+def fault_figures(log: StackLog, fault: Fault | None, t_fault: float | None) -> dict[str, Any]:
+    """A faulted flight's timings, each from ``t_fault`` (plant time of the fault): the controller's
+    first hover command, its ABORT, the supervisor's HOVER, LAND (climb) and land event."""
+    out: dict[str, Any] = {"spec": None if fault is None else str(fault),
+                           "at_sim_s": t_fault,
+                           "controller_states": [[round(t, 3), st, why] for t, st, why in log.controller_states],
+                           "supervisor_states": [[round(t, 3), st, ph, why] for t, st, ph, why in log.supervisor_states]}
+    if t_fault is None:
+        return out
+
+    def first(times) -> float | None:
+        times = [t for t in times if t >= t_fault - 1e-6]
+        return round(min(times) - t_fault, 3) if times else None
+
+    # the hover that lasts: the first command after the fault's last one that flew (the
+    # controller hovers now and then in flight, on a briefly stale estimate)
+    after = [c for c in log.commands if c[0] >= t_fault - 1e-6]
+    last_flown = max((i for i, c in enumerate(after) if c[1] in FLYING_STATES and any(c[2:6])), default=-1)
+    out["hover_command_after_s"] = (round(after[last_flown + 1][0] - t_fault, 3)
+                                    if last_flown + 1 < len(after) else None)
+    out["abort_after_s"] = first(t for t, st, _ in log.controller_states if st == "ABORT")
+    out["abort_reason"] = next((why for _, st, why in log.controller_states if st == "ABORT"), "")
+    out["supervisor_hover_after_s"] = first(t for t, st, _, _ in log.supervisor_states if st == "HOVER")
+    out["supervisor_land_after_s"] = first(t for t, st, ph, _ in log.supervisor_states if st == "LAND")
+    out["land_event_after_s"] = first(t for t, st, ph, _ in log.supervisor_states if st == "LAND" and ph == "land")
+    out["supervisor_land_reason"] = next((why for _, st, _, why in log.supervisor_states if st == "LAND"), "")
+    o = log.outcome or {}
+    if o.get("time") is not None:
+        out["outcome_after_s"] = round(float(o.get("start_time_s") or 0.0) + float(o["time"]) - t_fault, 3)
+    return out
+
+
 class _Stop(Exception):
     pass
 
@@ -347,8 +480,12 @@ def _raise_interrupt(signum, _frame) -> None:
 
 def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, timeout: float,
               bag: Path | None = None, topics: dict[str, str] | None = None,
-              storage: str = "mcap") -> tuple[dict, dict, FlightLog]:
+              storage: str = "mcap", faults: Sequence[Fault] = ()) -> tuple[dict, dict, FlightLog]:
     """Start the graph, fly, stop it; returns (metrics, info, the flight's log).
+
+    ``faults``: the kill faults are injected here (SIGKILL of the node's process group once the
+    plant's time is the fault's T past ~/start); a sensors fault is the plant's parameter, which
+    the caller sets in ``params_file``. ``info["fault"]`` holds the timings (:func:`fault_figures`).
 
     With ``bag``, the flight's ``topics`` (default: every graph topic but the camera image) are
     recorded there, and the FlightLog is fed from the very messages recorded, in the order
@@ -386,7 +523,7 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
     node = rclpy.create_node("uav_landing_stack", context=context)
     executor = rclpy.executors.SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    rec = FlightLog()
+    rec = StackLog()
     writer = recorder = None
     if bag is None:
         _subscribe_log(node, rec)
@@ -467,7 +604,20 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
         # the hover before the manoeuvre: every stream flowing, nothing solved
         info["hold_wall_s"] = wall_start - wall_hold
         info["hold_cpu_s"] = {k: round(v - cpu_hold.get(k, 0.0), 3) for k, v in cpu_start.items()}
-        spin_until(lambda: rec.outcome is not None, "/sim/outcome", deadline)
+        kills = [f for f in faults if f.kind == "kill"]
+
+        def inject() -> None:
+            for f in list(kills):
+                if rec.now() >= info["started_at_sim_s"] + f.at_s:
+                    procs.kill(f.node)
+                    kills.remove(f)
+                    info.setdefault("killed", {})[f.node] = round(rec.now(), 3)
+
+        def ended() -> bool:
+            inject()
+            return rec.outcome is not None
+
+        spin_until(ended, "/sim/outcome", deadline)
         # each process's CPU over the manoeuvre alone (start-up, discovery and the hold left out)
         info["flight_wall_s"] = time.monotonic() - wall_start
         info["flight_cpu_s"] = {k: round(v - cpu_start.get(k, 0.0), 3) for k, v in procs.cpu_seconds().items()}
@@ -512,6 +662,21 @@ def run_stack(scenario: Any, model_params: Any, params_file: Path, work: Path, t
             if tail:
                 info.setdefault("log_tails", {})[name] = tail
     metrics = flight_metrics(rec, model_params, scenario.name, failure)
+    info["status_sequence"] = status_sequence(rec.status)
+    if faults or (rec.outcome or {}).get("abort_time_s") is not None:
+        o = rec.outcome or {}
+        t_fault = None
+        if info.get("killed"):
+            t_fault = min(info["killed"].values())
+        elif o.get("sensors_off_time_s") is not None:
+            t_fault = float(o.get("start_time_s") or 0.0) + float(o["sensors_off_time_s"])
+        fig = fault_figures(rec, faults[0] if faults else None, t_fault)
+        fig["specs"] = [str(f) for f in faults]
+        fig.update({k: o.get(k) for k in ("abort_time_s", "landing_routine_time_s", "surface",
+                                          "contact_speed_mps", "sensors_off_time_s") if k in o})
+        fig["plant_abort_reason"] = o.get("abort_reason")
+        fig["outcome_reason"] = o.get("reason")
+        info["fault"] = fig
     info["runner_cpu_s"] = round(time.process_time() - cpu0, 2)
     metrics["run"] = info
     return metrics, info, rec
@@ -533,6 +698,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _error(f"cannot write {path}: no such directory")
     if args.timeout <= 0:
         return _error("--timeout must be positive")
+    try:
+        faults = [parse_fault(f) for f in args.fault]
+    except ValueError as exc:
+        return _error(str(exc))
+    if sum(f.kind == "sensors" for f in faults) > 1:
+        return _error("--fault sensors@T: at most once (the plant's sensors stop once)")
     if args.wall_clock:
         if args.real_time_factor not in (None, 1.0):
             return _error("--wall-clock runs at real time: --real-time-factor must be 1")
@@ -557,6 +728,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenario = load_scenario(scenario_path)
             doc = build_params(scenario_path, scenario, args.params or [], args.real_time_factor,
                                not args.free_run, wall_clock=args.wall_clock)
+            for f in faults:
+                if f.kind == "sensors":
+                    doc[PLANT]["ros__parameters"]["sensors_off_after_s"] = float(f.at_s)
         except (ScenarioError, ParameterError) as exc:
             return _error(str(exc))
         except OSError as exc:
@@ -596,7 +770,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.seed is not None:  # what was flown, beside its bag
                 (out / Path(args.scenario).name).write_text(scenario_path.read_text())
             metrics, info, log = run_stack(scenario, model_params, params_file, work, args.timeout, bag,
-                                           topics, args.storage)
+                                           topics, args.storage, faults)
         except (FileNotFoundError, OSError) as exc:
             return _error(str(exc))
         from uav_landing.report import write_report
@@ -604,6 +778,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = {k: v for k, v in metrics.items() if k != "run"}  # what a bag can reproduce
         written = write_report(log, model_params, scenario.name, out / "report", metrics=report)
     print(summary(metrics))
+    print("status        " + (" -> ".join(f"{st} ({t:.2f} s)" for t, st in info.get("status_sequence", [])) or "-"))
+    fault = info.get("fault")
+    if fault:
+        print(fault_summary(fault, metrics["outcome"]))
     print(f"wall time     {info['wall_s']:.1f} s (nodes ready after {info.get('nodes_ready_s', float('nan')):.1f} s)")
     if info.get("log_tails"):
         for name, tail in info["log_tails"].items():
@@ -613,7 +791,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     if bag is not None:
         print(f"bag           {bag} ({info['bag']['messages']} messages)")
     print(f"report        {written['summary.md']} and {len(written) - 2} figures beside it")
-    return 0 if metrics["landed"] else 1
+    return exit_code(metrics)
+
+
+def exit_code(metrics: dict[str, Any]) -> int:
+    """0 landed, 3 aborted safely (came down in the landing routine after an abort), 1 otherwise."""
+    if metrics["landed"]:
+        return EXIT_LANDED
+    return EXIT_ABORTED_SAFELY if metrics["outcome"] == "aborted" and not metrics.get("failure") else EXIT_FAILED
+
+
+def fault_summary(fault: dict[str, Any], kind: str) -> str:
+    """The summary's lines on a faulted (or aborted) flight."""
+    f = lambda v: "-" if v is None else f"{v:.2f} s"  # noqa: E731
+    sup = " -> ".join(f"{st}{'/' + ph if ph else ''} ({t:.2f} s)" for t, st, ph, _ in fault["supervisor_states"])
+    lines = [f"fault         {', '.join(fault.get('specs') or []) or '-'} at {f(fault.get('at_sim_s'))} (plant time); "
+             f"after it: hover command {f(fault.get('hover_command_after_s'))}, ABORT {f(fault.get('abort_after_s'))}, "
+             f"supervisor LAND {f(fault.get('supervisor_land_after_s'))}, land event "
+             f"{f(fault.get('land_event_after_s'))}, outcome {f(fault.get('outcome_after_s'))}",
+             f"supervisor    {sup or '-'}",
+             f"abort         {kind.upper()}: {fault.get('outcome_reason') or '-'}"]
+    if fault.get("abort_reason"):
+        lines.append(f"              controller: {fault['abort_reason']}")
+    if fault.get("supervisor_land_reason"):
+        lines.append(f"              supervisor: {fault['supervisor_land_reason']}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

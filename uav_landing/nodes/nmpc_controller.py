@@ -45,6 +45,14 @@
   platform_state's likewise after ``max_coast_s`` without a marker pose. ~/start is refused until
   all are fresh and the platform estimate's std of v and omega (its twist covariance) are within
   ``start_max_input_std``.
+- Lost (``abort_after_stale_s``, default 1 s, read at every tick; 0: never): estimates stale
+  without a break for that long while flying (APPROACH or LANDING; from the first stale tick,
+  node clock) end the manoeuvre in ABORT, as ~/abort does: the status says ABORT from that
+  tick on, /diagnostics says why (``abort_reason``, and a warning in the log), the commands stay
+  hover, and fresh estimates no longer resume the flight. The bridge's supervisor answers an
+  ABORT by climbing clear and landing (:mod:`uav_landing.drivers.supervisor`); it would land
+  after its own ``lost_timeout_s`` of the controller's hover anyway, but the ABORT says why, and
+  holds where the supervisor's hover would not escalate.
 """
 
 from __future__ import annotations
@@ -131,6 +139,11 @@ class NmpcControllerNode(Node):
             description="[s] an estimate older than this (header stamp vs node clock) means hover; the "
                         "estimators' stamps are their measurements' (docs/design.md section 3)",
             floating_point_range=[float_range(0.01, 10.0)]))
+        self.declare_parameter("abort_after_stale_s", 1.0, ParameterDescriptor(
+            description="[s] estimates stale for this long without a break while flying (APPROACH or "
+                        "LANDING) end the manoeuvre in ABORT (hover; the bridge's supervisor then climbs "
+                        "clear and lands); 0: never, hover until they are fresh again",
+            floating_point_range=[float_range(0.0, 60.0)]))
         self.declare_parameter("max_future_s", 1.0, ParameterDescriptor(
             description="[s] an estimate stamped further ahead of the node clock is dropped (stamps of "
                         "another clock: the wall clock while the node runs on sim time)",
@@ -154,6 +167,8 @@ class NmpcControllerNode(Node):
         self.warner = ThrottledWarner(self.get_logger().warning)
         self.clock_wait = ClockWait(self)
         self.state = "IDLE"
+        self._stale_since: float | None = None  # node clock of the first stale tick of a flying run
+        self.abort_reason = ""
         self.est: dict[str, tuple[float, np.ndarray]] = {}  # stream -> (stamp [s], value)
         self.dropped = {s: 0 for s in STREAMS}
         self.last = None  # the newest ControlOutput
@@ -266,6 +281,7 @@ class NmpcControllerNode(Node):
         res.success, res.message = reason is None, reason or "started: APPROACH"
         if reason is None:
             self.state, self.last = "APPROACH", None
+            self.abort_reason, self._stale_since = "", None
             self.get_logger().info("manoeuvre started")
         else:
             self.get_logger().warning(f"~/start refused: {reason}")
@@ -273,6 +289,7 @@ class NmpcControllerNode(Node):
 
     def _on_abort(self, _req, res: Trigger.Response) -> Trigger.Response:
         self.state = "ABORT"
+        self.abort_reason = self.abort_reason or "~/abort called"
         self.scheduler.drop()
         self.get_logger().warning("aborted: hover (the bridge lands)")
         res.success, res.message = True, "ABORT: hover"
@@ -290,6 +307,14 @@ class NmpcControllerNode(Node):
         if self.state in FLYING and reason is not None:
             self.warner.warn("stale", f"hovering in {self.state}: {reason}")
             self.scheduler.drop()
+            self._stale_since = now_s if self._stale_since is None else self._stale_since
+            limit = float(self.get_parameter("abort_after_stale_s").value)
+            if limit > 0.0 and now_s - self._stale_since >= limit - 1e-9:
+                self.abort_reason = f"lost: {reason} for {now_s - self._stale_since:.2f} s (abort_after_stale_s {limit:g})"
+                self.state = "ABORT"
+                self.get_logger().error(f"ABORT: {self.abort_reason}: hover (the bridge climbs clear and lands)")
+        else:
+            self._stale_since = None
         error, self.scheduler.error = self.scheduler.error, None
         if error:
             self.warner.warn("solve", f"a solve failed: {error}")
@@ -365,7 +390,8 @@ class NmpcControllerNode(Node):
             ("iterations", last.iterations if last else 0),
             *((f"age_{s}_s", f"{a:.3f}") for s, a in ages.items()),
             ("dropped", ", ".join(f"{s}: {n}" for s, n in self.dropped.items())),
-            ("stale_reason", reason or ""))]
+            ("stale_reason", reason or ""),
+            ("abort_reason", self.abort_reason if self.state == "ABORT" else ""))]
         array = DiagnosticArray(status=[st])
         array.header.stamp = stamp
         self.diag_pub.publish(array)

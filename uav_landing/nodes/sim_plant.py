@@ -64,15 +64,28 @@ whole physics steps (``sim.rate_hz``); after each step it publishes ``/clock`` (
   hold runs freely again. The scenario's clock (robot trajectory, timeout, outcome times)
   starts at the release, so a graph that takes seconds to come up flies the scenario as written.
 
+- Fault injection (``sensors_off_after_s``, default -1: never): this many seconds of scenario time
+  after the release the drone's sensors stop: no IMU, altitude, velocity, image or camera_info
+  goes out from then on (those still held for their latency included), as when the drone's
+  Wi-Fi link drops its navdata and video; ``/clock`` and the ground truth go on. The flight is
+  then an aborted one (:meth:`Plant.abort`, below).
+
 Commands: ``/ardrone/cmd_vel`` through :func:`cmd_vel_to_command` with ``limits.*`` (all-zero =
 hover = zero u_q; a non-finite field drops the message); ``/ardrone/reset`` cuts the motors (the
 emergency toggle; for good); ``/ardrone/land`` commands zdot = -0.3 m/s and ignores cmd_vel from
 then on: the flight ends at the first contact (the plant's judgement), and the motors are cut
-there; ``/ardrone/takeoff`` is logged only (the scenario starts airborne). When the plant reports
+there; the bridge sends it only when the controller aborted or was lost, so from then on the
+flight is an aborted one (:meth:`Plant.abort`): it ends ``aborted`` where the drone comes down in
+that landing routine (on the ground beside the robot, or on the platform within the touchdown
+limits) and ``collided`` where the platform meets it otherwise, ``landed`` and ``crashed``
+staying a normal flight's; ``/ardrone/takeoff`` is logged only (the scenario starts airborne). When the plant reports
 an outcome, ``/sim/outcome`` goes out once and the node stops advancing: JSON with kind, time and
 reason, the scenario's start on the stamps' clock (``start_time_s``: the plant's time, or
 with ``stamp_clock`` wall the wall clock), ``min_clearance_m`` and ``motors_off_time_s`` as
-uav-landing-sim reports them, and the touchdown figures (:func:`touchdown_metrics`). Times are
+uav-landing-sim reports them, the touchdown figures (:func:`touchdown_metrics`), and for an
+aborted flight ``abort_time_s`` / ``abort_reason`` (its first cause), ``landing_routine_time_s``
+(``/ardrone/land`` received), ``surface`` (ground or platform) and ``contact_speed_mps``;
+``sensors_off_time_s`` when the fault was injected. Times are
 scenario time (since the start) unless named otherwise.
 
 Topics are named relative to the node's namespace (``/clock`` excepted: one clock per system), and
@@ -207,6 +220,11 @@ class SimPlant(Node):
                         "'wall', as a driver on the hardware stamps: the wall clock at the plant's "
                         "t = 0 plus the plant's time, and no /clock (needs lockstep false and "
                         "real_time_factor 1)", additional_constraints="one of " + ", ".join(STAMP_CLOCKS), **ro))
+        self.declare_parameter("sensors_off_after_s", -1.0, ParameterDescriptor(
+            description="[s] fault injection: this long after the release (scenario time) the drone's "
+                        "sensors stop (IMU, altitude, velocity, camera image and camera_info; the truth and "
+                        "/clock go on), and the flight is judged as an aborted one; negative: never",
+            floating_point_range=[float_range(-1.0, 3600.0)], **ro))
         sim = declare_from_schema(self, SimParams, "sim.", read_ros_yaml(config_dir() / "sim.yaml", NAME).get("sim", {}), ["sim"])
         model_file = config_dir() / "ardrone_pioneer.yaml"
         latency: LatencyParams = declare_from_schema(self, LatencyParams, "model.latency.", read_ros_yaml(
@@ -219,6 +237,8 @@ class SimPlant(Node):
         self.lockstep = bool(g("lockstep"))
         self.holding = bool(g("hold_until_command"))
         self.render = bool(g("render_camera"))
+        self.sensors_off_after_s = float(g("sensors_off_after_s"))
+        self.sensors_off_time: float | None = None  # scenario time the sensors stopped
         self.stamp_clock = str(g("stamp_clock"))
         if self.stamp_clock not in STAMP_CLOCKS:
             raise ParameterError(f"parameter 'stamp_clock': {self.stamp_clock!r} is not one of {', '.join(STAMP_CLOCKS)}")
@@ -411,6 +431,7 @@ class SimPlant(Node):
     def _on_land(self, _msg: Empty) -> None:
         if not (self.motors_cut or self.landing) and self.outcome is None:
             self.landing, self.holding = True, False
+            self.plant.abort(f"ardrone/land at {self.plant.t_scenario:.2f} s", landing=True)
             self.plant.send(np.array([LAND_ZDOT, 0.0, 0.0, 0.0]), self.plant.t_scenario, self._command_latency())
             self.get_logger().info(f"land at t = {self.plant.t:.3f} s: descending at {-LAND_ZDOT} m/s until contact")
 
@@ -491,6 +512,11 @@ class SimPlant(Node):
         report = {"kind": outcome.kind, "time": outcome.time_s, "reason": outcome.reason,
                   "start_time_s": self._stamp_s(plant.i0 * plant.h), "min_clearance_m": plant.min_clearance,
                   "motors_off_time_s": plant.motors_off_time,
+                  **({} if plant.abort_time is None else {
+                      "abort_time_s": plant.abort_time, "abort_reason": plant.abort_reason,
+                      "landing_routine_time_s": plant.landing_routine_time, "surface": outcome.surface,
+                      "contact_speed_mps": outcome.speed_mps}),
+                  **({} if self.sensors_off_time is None else {"sensors_off_time_s": self.sensors_off_time}),
                   **touchdown_metrics(plant.scenario, plant.model_params, outcome, plant.x_q, plant.x_m)}
         self.outcome_pub.publish(String(data=json.dumps(report)))
         self.get_logger().info(f"outcome: {outcome.kind} {outcome.time_s:.3f} s after the start {outcome.reason}")
@@ -507,19 +533,35 @@ class SimPlant(Node):
         """The stamp [s] of plant time t on the stamp_clock."""
         return self._t0_stamp + t
 
+    def _sensors_off(self) -> bool:
+        """Whether the fault sensors_off_after_s holds now (the first time: the plant's abort)."""
+        if self.sensors_off_time is not None:
+            return True
+        if self.sensors_off_after_s < 0.0 or self.holding or \
+                self.plant.t_scenario < self.sensors_off_after_s - 0.5 * self.plant.h:
+            return False
+        self.sensors_off_time = self.plant.t_scenario
+        self.plant.abort(f"sensors off at {self.sensors_off_time:.2f} s")
+        self.get_logger().warning(f"fault: the sensors stop at t = {self.plant.t:.3f} s "
+                                  f"({self.sensors_off_time:.3f} s after the release; sensors_off_after_s)")
+        return True
+
     def _publish_step(self) -> None:
         """Publish what the step that just ended produced: /clock, the truth, and the sensor messages
         captured now into the outbox, from which every message that fell due goes out."""
         plant, t = self.plant, self.plant.t
+        sensors_on = not self._sensors_off()
         stamp_t = self._stamp_s(t)
         if self.tick_topic and plant.i % self.n_period == 0 and (
                 plant.i > plant.i0 or (self.holding and self._ticks_seen)):
             self._waiting_tick, self._ticked = True, False  # before its /clock: the tick comes after
         if self.clock_pub is not None and plant.i % self.n_clock == 0:
             self.clock_pub.publish(Clock(clock=_stamp(stamp_t)))
-        for r in self.sensors.read_plant(plant):
-            self.outbox.push(STREAM_OF[type(r)], t, r)
-        self._release(t)
+        readings = self.sensors.read_plant(plant)  # read even when off: the noise draws stay the same
+        if sensors_on:
+            for r in readings:
+                self.outbox.push(STREAM_OF[type(r)], t, r)
+            self._release(t)
         if plant.i % self.n_truth == 0:
             x_q, x_m = plant.x_q, plant.x_m
             R_q, R_m = euler_to_R(x_q[6:9]), euler_to_R(x_m[6:9])
@@ -527,7 +569,7 @@ class SimPlant(Node):
             robot = _odometry(stamp_t, ROBOT, x_m[0:3], R_m, (plant.u_m[0], 0.0, 0.0), (0.0, 0.0, plant.u_m[1]))
             self.platform_pub.publish(robot)
             self.odom_pub.publish(robot)
-        if self.render and t >= self._next_cam - 1e-9:
+        if self.render and sensors_on and t >= self._next_cam - 1e-9:
             self._next_cam = max(self._next_cam + self.cam_period, t)
             # rendered from the state at its capture, however late it goes out
             self.outbox.push("camera", t, self._camera_messages(_stamp(stamp_t)))

@@ -5,6 +5,15 @@ scaled by ``SimParams.mismatch``), integrated by RK4 at ``SimParams.rate_hz``, i
 plus Gauss-Markov gusts. The robot follows the scenario's trajectory with the exact
 :meth:`MobileRobotModel.step`, split where a segment changes. After every physics step the
 plant checks for an outcome; the first contact decides (docs/design.md section 8).
+
+An aborted flight (:meth:`Plant.abort`: a fault injected, or the drone's own landing routine
+commanded, which the bridge sends only when the controller aborted or was lost) is judged
+differently from then on (:meth:`Plant.judge`): it is no longer a landing on the platform but a
+recovery, so it ends ``aborted`` where the drone came down in its landing routine (on the ground
+beside the robot, or on the platform within the touchdown limits), ``collided`` where the
+platform met the drone before its landing routine (the hover or the climb), came down on it
+beyond the touchdown limits or passed over it, and ``crashed`` as before for the ground before
+the landing routine or a tip-over. A flight never aborted is judged as always.
 """
 
 from __future__ import annotations
@@ -167,12 +176,19 @@ class Outcome:
     """How the flight ended."""
 
     kind: str
-    """'landed', 'crashed' or 'timeout'."""
+    """'landed', 'crashed' or 'timeout'; after :meth:`Plant.abort` also 'aborted' (came down in the
+    landing routine: on the ground, or on the platform within the touchdown limits) or 'collided'
+    (the platform met the drone: a failure)."""
     time_s: float
     reason: str = ""
     """Why it crashed (empty otherwise)."""
     contact: Contact | None = None
-    """The touchdown quantities at the outcome (None at a timeout)."""
+    """The touchdown quantities at the outcome (None at a timeout, and for an aborted flight's
+    landing on the ground: they are the platform's)."""
+    surface: str = ""
+    """Where an aborted or collided flight came down: 'ground' or 'platform' (empty otherwise)."""
+    speed_mps: float | None = None
+    """An aborted or collided flight's contact speed (relative to the surface)."""
 
 
 @dataclass(frozen=True)
@@ -235,6 +251,11 @@ class Plant:
         self._hold_velocity: np.ndarray | None = None
         self.motors_off_time: float | None = None
         self.min_clearance: float | None = None
+        self.abort_time: float | None = None
+        """Scenario time of :meth:`abort` (None: a normal flight)."""
+        self.abort_reason = ""
+        self.landing_routine_time: float | None = None
+        """Scenario time the drone's own landing routine was commanded (``abort(landing=True)``)."""
         self._track_clearance()
 
     @property
@@ -303,6 +324,15 @@ class Plant:
         self._cut = True
         self._queue.append((self._effective_step(t_issue, latency_s), None))
 
+    def abort(self, reason: str, landing: bool = False) -> None:
+        """From now on the flight is an aborted one (a fault, the controller lost or aborting),
+        judged as a recovery (module docstring); ``landing``: the drone's own landing routine is
+        commanded now (contact from then on is its touchdown). Idempotent; the first reason stays."""
+        if self.abort_time is None:
+            self.abort_time, self.abort_reason = self.t_scenario, reason
+        if landing and self.landing_routine_time is None:
+            self.landing_routine_time = self.t_scenario
+
     def platform_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """P_p and R_p now (shared by the checks of a step: do not modify them)."""
         key = self.x_m.tobytes()
@@ -366,7 +396,10 @@ class Plant:
             self.min_clearance = clearance if self.min_clearance is None else min(self.min_clearance, clearance)
 
     def judge(self) -> Outcome | None:
-        """The outcome at the current state, if any (docs/design.md section 8)."""
+        """The outcome at the current state, if any (docs/design.md section 8; after :meth:`abort`,
+        :meth:`_judge_aborted`)."""
+        if self.abort_time is not None:
+            return self._judge_aborted()
         P_p, R_p = self.platform_pose()
         n_p = R_p[:, 2]
         centre = R_p.T @ (self.x_q[0:3] - P_p)
@@ -385,6 +418,41 @@ class Plant:
             return self._crash(f"tipped over ({tilt:.0f} deg from vertical)")
         if self.i - self.i0 >= self.n_steps_total:
             return Outcome("timeout", self.t_scenario)
+        return None
+
+    def _judge_aborted(self) -> Outcome | None:
+        """An aborted flight's outcome: where and how it came down (module docstring)."""
+        P_p, R_p = self.platform_pose()
+        centre = R_p.T @ (self.x_q[0:3] - P_p)
+        landing = self.landing_routine_time is not None
+        phase = "in its landing routine" if landing else "while it hovered or climbed, before its landing routine"
+        if centre[2] > 0 and self.lambda_platform() >= 0:
+            c = self.contact()
+            if np.all(np.abs(c.point_platform) <= self.half_size):
+                normal = self._judge_contact(c)
+                if landing and normal.kind == "landed":
+                    return Outcome("aborted", self.t_scenario, f"after {self.abort_reason}: came down on the platform "
+                                   f"at {c.relative_speed:.2f} m/s, tilt {c.tilt_deg:.1f} deg", c, "platform",
+                                   c.relative_speed)
+                why = f"; {normal.reason}" if normal.reason else ""
+                return Outcome("collided", self.t_scenario, f"after {self.abort_reason}: the platform met the drone "
+                               f"{phase} at {c.relative_speed:.2f} m/s{why}", c, "platform", c.relative_speed)
+        if centre[2] <= 0 and np.all(np.abs(centre[:2]) <= self.half_size):
+            return Outcome("collided", self.t_scenario, f"after {self.abort_reason}: passed under the platform plane "
+                           f"inside its footprint {phase}", self.contact(), "platform")
+        if lambda_qp(self.x_q, np.zeros(3), self.n_ground, self.se) >= 0:
+            speed = float(np.linalg.norm(self.x_q[3:6]))
+            tilt = _angle_deg(euler_to_R(self.x_q[6:9])[:, 2], self.n_ground)
+            if landing:
+                return Outcome("aborted", self.t_scenario, f"after {self.abort_reason}: came down on the ground "
+                               f"beside the robot at {speed:.2f} m/s, tilt {tilt:.1f} deg", None, "ground", speed)
+            return Outcome("crashed", self.t_scenario, f"after {self.abort_reason}: hit the ground at {speed:.2f} m/s "
+                           f"{phase}", None, "ground", speed)
+        tilt = _angle_deg(euler_to_R(self.x_q[6:9])[:, 2], E3)
+        if tilt > TIP_OVER_DEG:
+            return self._crash(f"after {self.abort_reason}: tipped over ({tilt:.0f} deg from vertical)")
+        if self.i - self.i0 >= self.n_steps_total:
+            return Outcome("timeout", self.t_scenario, f"after {self.abort_reason}")
         return None
 
     def _judge_contact(self, c: Contact) -> Outcome:
