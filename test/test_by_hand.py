@@ -95,9 +95,9 @@ def _fly_by_hand(tmp_path) -> dict:
 
 @pytest.mark.slow
 def test_the_readme_commands_fly_paper_to_a_landing(tmp_path):
-    # Started by hand the graph lands paper.yaml in about 7 flights of 10, where the stack's
-    # paper flight lands every time (docs/known_limitations.md): so one landing in up to three
-    # flights. Without the scenario's ground slope in the file all three crash.
+    # Started by hand the graph landed paper.yaml in 15 of 20 flights (docs/known_limitations.md,
+    # 16): one landing in up to three flights. Without the scenario's ground slope in the file
+    # every flight crashes.
     outcomes = []
     for attempt in range(3):
         outcomes.append(_fly_by_hand(tmp_path / f"flight{attempt}"))
