@@ -225,6 +225,11 @@ class TimedUKF:
             return False
         return True
 
+    @property
+    def unhealthy_reason(self) -> str:
+        """Why the filter is not :attr:`healthy`, in the words the nodes' reset reports use."""
+        return "the state went non-finite" if not self.finite else "the covariance is no longer positive definite"
+
     def _check_span(self, what: str, t: float) -> None:
         """ValueError for a prediction from the filter's time to t longer than ``max_prediction_s``."""
         if t - self.t > self.max_prediction_s:

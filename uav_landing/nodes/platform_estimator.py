@@ -223,8 +223,7 @@ class PlatformEstimatorNode(Node):
                 self._reset(f"a {stream} {t - ukf.t:.2f} s after the filter's time: {exc}")
                 return False
             if self.ukf is ukf and ukf is not None and not ukf.healthy:
-                self._reset(("the state went non-finite" if not ukf.finite else "the covariance is no longer "
-                             f"positive definite") + f" (at a {stream} stamped {t:.3f} s: {exc})")
+                self._reset(ukf.unhealthy_reason + f" (at a {stream} stamped {t:.3f} s: {exc})")
                 return False
         if self.ukf is not None and not self.ukf.finite:
             self._reset(f"the state went non-finite (at a {stream} stamped {t:.3f} s)")
@@ -384,8 +383,7 @@ class PlatformEstimatorNode(Node):
                 msgs = self._held
         except CORE_ERRORS as exc:
             if not ukf.healthy:
-                self._reset(("the state went non-finite" if not ukf.finite else "the covariance is no longer "
-                             "positive definite") + f" (publishing: {exc})")
+                self._reset(ukf.unhealthy_reason + f" (publishing: {exc})")
             else:
                 self.warner.warn("publish", f"platform_state not published: {exc}")
             return

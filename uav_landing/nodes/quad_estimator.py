@@ -257,8 +257,7 @@ class QuadEstimatorNode(Node):
                 self._reset(f"a {stream} message {t - ukf.t:.2f} s after the filter's time (its sensors "
                             f"were silent that long)")
             elif self.ukf is ukf and ukf is not None and not ukf.healthy:
-                self._reset(("the state went non-finite" if not ukf.finite else "the covariance is no longer "
-                             f"positive definite") + f" (at a {stream} message stamped {t:.3f} s: {exc})")
+                self._reset(ukf.unhealthy_reason + f" (at a {stream} message stamped {t:.3f} s: {exc})")
                 return False
         if self.ukf is not None and not self.ukf.finite:
             self._reset(f"the state went non-finite (at a {stream} message stamped {t:.3f} s)")
@@ -444,8 +443,7 @@ class QuadEstimatorNode(Node):
                 msg = self._held
         except CORE_ERRORS as exc:
             if not ukf.healthy:
-                self._reset(("the state went non-finite" if not ukf.finite else "the covariance is no longer "
-                             "positive definite") + f" (publishing: {exc})")
+                self._reset(ukf.unhealthy_reason + f" (publishing: {exc})")
             else:
                 self.warner.warn("publish", f"quad_state not published: {exc}")
             return
