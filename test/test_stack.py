@@ -203,7 +203,7 @@ def test_the_graph_flies_on_the_wall_clock_without_clock(tmp_path):
     proc = subprocess.run([*STACK, "--scenario", str(PAPER), "--params", str(_no_jit(tmp_path)), "--wall-clock",
                            "--json", str(out), "--timeout", "60", "--no-record", "--out", str(tmp_path / "flight")],
                           capture_output=True, text=True, timeout=150)
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode in (0, 1, 3), proc.stderr  # 3: the held drone aborted and landed safely
     m = json.loads(out.read_text())
     # no node died on the way ("node died: ..."); how each exits on the stop is the SIGINT test's
     assert m["failure"] in (None, "timed out waiting for /sim/outcome"), (m.get("failure"), proc.stderr)
